@@ -23,6 +23,7 @@ from spheresim.perception import (
     cue_quality,
     direction_threshold_rad,
     otolith_model,
+    perceived_force_direction,
     perceived_rotation,
     perceived_specific_force,
     rotation_error_rad_s,
@@ -205,18 +206,40 @@ def test_bad_signals_are_refused():
         perceived_rotation(np.array([0.0, 0.0]), np.zeros((2, 3)))
 
 
-def test_ideal_sf_floor_is_zero_for_a_constant_1g_force_and_positive_for_a_g_change():
-    from types import SimpleNamespace
-
-    from spheresim.bench.cue_quality import ideal_sf_ratio
-
-    t = np.arange(0.0, 10.0, 0.01)
-    c = 0.5 * np.sin(t)  # 1 g turning slowly in the pitch plane: a 1-g cockpit can follow it
-    f = np.column_stack([G * np.sin(c), 0 * t, -G * np.cos(c)])  # body axes
-    assert ideal_sf_ratio(SimpleNamespace(t_s=t, specific_force_body_m_s2=f),
-                          gravity_m_s2=G) == pytest.approx(0.0, abs=1e-9)
-    # The same direction with the g level stepping 1 -> 3 g: the otoliths' lead tilts the
-    # aircraft pilot's perceived force where a 1-g cockpit cannot follow.
-    f2 = f * np.where(t > 5.0, 3.0, 1.0)[:, None]
-    assert ideal_sf_ratio(SimpleNamespace(t_s=t, specific_force_body_m_s2=f2),
-                          gravity_m_s2=G) > 0.01
+def test_perceived_direction_ignores_the_g_level_and_leads_a_change_of_direction():
+    """The direction channel filters the force's direction (perceived_force_direction): a g
+    change along a fixed direction is not a tilt; a tilt's onset is felt with the otoliths'
+    lead, against the closed-form step response of Young and Meiry's lead-lag."""
+    t = np.arange(0.0, 20.0, 0.01)
+    z = np.zeros((len(t), 3))
+    c = 0.5 * np.sin(0.3 * t)
+    u = np.column_stack([np.sin(c), -np.cos(c), 0 * t])
+    g_level = np.where(t > 5.0, 8.0, 1.0) * np.where(t > 12.0, 0.125, 1.0)  # 1 -> 8 -> 1 g
+    q = cue_quality(t, aircraft_omega_I=z, aircraft_sf_I=G * g_level[:, None] * u,
+                    cockpit_omega_I=z, cockpit_sf_I=G * u, gravity_m_s2=G)
+    assert q.sf_direction_error_deg == pytest.approx(0.0, abs=1e-9)
+    # A 20 deg tilt step at 1 g: the perceived direction is u0 + (u1 - u0) y(t), normalised,
+    # y the step response of (ta s + 1) / ((tl s + 1)(ts s + 1)) by partial fractions.
+    p = OtolithParams()
+    ta, tl, ts = p.tau_a_s, p.tau_lead_s, p.tau_s_s
+    a, b = -1.0 / tl, -1.0 / ts
+    ra = (ta * a + 1.0) / (tl * ts * a * (a - b))
+    rb = (ta * b + 1.0) / (tl * ts * b * (b - a))
+    tt = t - 4.995  # lsim ramps the input over the sample before 5 s: its centre
+    y = np.where(tt >= 0.0, 1.0 + ra * np.exp(a * np.maximum(tt, 0)) +
+                 rb * np.exp(b * np.maximum(tt, 0)), 0.0)
+    u0, u1 = np.array([0.0, -1.0, 0.0]), np.array([math.sin(0.35), -math.cos(0.35), 0.0])
+    want = u0 + np.outer(y, u1 - u0)
+    want /= np.linalg.norm(want, axis=1, keepdims=True)
+    f = np.where((t >= 5.0)[:, None], G * u1, G * u0)
+    got = perceived_force_direction(t, f)
+    got /= np.linalg.norm(got, axis=1, keepdims=True)
+    np.testing.assert_allclose(got[t > 5.05], want[t > 5.05], atol=1e-3)
+    # The lead: soon after the step the perceived tilt overshoots the 20 deg (gain 2.5).
+    tilt = np.degrees(np.arccos(np.clip(got @ u0, -1, 1)))
+    assert tilt[(t > 6.0) & (t < 7.0)].max() > 30.0 and 20.05 < tilt[-1] < 25.0  # decaying to 20
+    # The published filter on the whole vector would have flipped the perceived force on the
+    # unload 8 g -> 1 g (the artefact the direction filter avoids): check that it does.
+    lin = perceived_specific_force(t, G * g_level[:, None] * u)
+    flip = np.einsum("ij,ij->i", lin, u) / np.linalg.norm(lin, axis=1)
+    assert flip.min() < 0.0

@@ -14,11 +14,9 @@ a T-6 Texan II's loop and aileron roll) are flown in JSBSim by the scripted pilo
 exporter sends (attitude, body rates, body specific force) and read back through
 ``--source csv:``, as a game's recording would be.
 
-The column "1 g along" is the specific-force ratio of a cockpit whose felt force points exactly
-along the aircraft's at every instant, ignoring every limit of the machine: a reference for how
-much of the error comes from the g level alone (the otoliths' lead on the aircraft's changing g
-level tilts its pilot's perceived force). It is not a strict bound: a cockpit that anticipates
-that lead could do better.
+The direction channel judges the direction of the felt force, not its size: a g change along a
+fixed direction is not a tilt (``spheresim.perception.vestibular.perceived_force_direction``),
+so a cockpit whose felt force pointed along the aircraft's at every instant would score 0.
 """
 
 from __future__ import annotations
@@ -26,12 +24,11 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ideal_sf_ratio", "main", "record_csv", "run_flight"]
+__all__ = ["main", "record_csv", "run_flight"]
 
 _P = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 #: The goals of the cueing issue (docs/fly.md).
@@ -58,29 +55,6 @@ def record_csv(maneuver: Path, path: Path, *, rate_hz: float = 60.0) -> Path:
                     "fx_m_s2", "fy_m_s2", "fz_m_s2"])
         w.writerows(np.round(cols, 6).tolist())
     return path
-
-
-def ideal_sf_ratio(trace, *, gravity_m_s2: float) -> float | None:
-    """Specific-force direction ratio of a 1-g cockpit whose felt force is always along the
-    aircraft's (module docstring: a reference, not a strict bound)."""
-    from ..perception import perceive, sf_direction_error_rad, still_cockpit
-
-    if trace.specific_force_body_m_s2 is None:
-        return None
-    t = np.asarray(trace.t_s)
-    f = np.asarray(trace.specific_force_body_m_s2) @ _P.T
-    n = np.linalg.norm(f, axis=1, keepdims=True)
-    ideal = gravity_m_s2 * f / np.maximum(n, 1e-9)
-    z = np.zeros_like(f)
-    air = perceive(t, z, f)
-    _, f0 = still_cockpit(len(t), gravity_m_s2=gravity_m_s2)
-
-    def err(x):
-        a, w = sf_direction_error_rad(air, perceive(t, z, x), gravity_m_s2=gravity_m_s2)
-        return math.sqrt(float(np.sum(w * a * a)) / max(float(np.sum(w)), 1e-12))
-
-    still = err(f0)
-    return err(ideal) / still if still > 0 else None
 
 
 def run_flight(trace, machine, mode: str) -> dict:
@@ -120,12 +94,12 @@ def _fmt(x, spec=".2f") -> str:
     return "–" if x is None else format(x, spec)
 
 
-def table(rows: list[dict], ideal: dict[str, float | None]) -> str:
+def table(rows: list[dict]) -> str:
     """The markdown table of the benchmark's rows."""
     head = ("| flight | mode | rotation err / still (°/s) | ratio | sf dir err / still (°) | ratio "
-            "| 1 g along | mean ratio | goal | peak torque / current / voltage (of limit) "
+            "| mean ratio | goal | peak torque / current / voltage (of limit) "
             "| cue target err rms (°) |")
-    lines = [head, "|" + "---|" * 11]
+    lines = [head, "|" + "---|" * 10]
     for r in rows:
         lines.append(
             f"| {r['flight']} | {r['mode']} | {_fmt(r['angular_velocity_error_deg_s'], '.1f')} / "
@@ -133,7 +107,7 @@ def table(rows: list[dict], ideal: dict[str, float | None]) -> str:
             f"{_fmt(r['angular_velocity_ratio'])} "
             f"| {_fmt(r['sf_direction_error_deg'], '.1f')} / "
             f"{_fmt(r['sf_direction_still_deg'], '.1f')} "
-            f"| {_fmt(r['sf_direction_ratio'])} | {_fmt(ideal.get(r['flight']))} "
+            f"| {_fmt(r['sf_direction_ratio'])} "
             f"| {_fmt(r['mean_ratio'])} | {'met' if r['goal_met'] else 'missed'} "
             f"| {r['peak_torque_fraction']:.2f} / {r['peak_current_fraction']:.2f} / "
             f"{r['peak_voltage_fraction']:.2f} | {r['cue_target_error_rms_deg']:.2f} |")
@@ -175,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.only:
         keep = set(args.only.split(","))
         specs = [s for s in specs if s[0] in keep]
-    rows, ideal = [], {}
+    rows = []
     with Progress() as bar:
         task = bar.add_task("cue quality", total=len(specs) * (len(modes) + 1))
         for name, spec in specs:
@@ -184,12 +158,11 @@ def main(argv: list[str] | None = None) -> int:
                 trace = collect(open_source(f"csv:{path}"))
             else:
                 trace = collect(open_source(spec))
-            ideal[trace.name] = ideal_sf_ratio(trace, gravity_m_s2=machine.gravity)
             bar.advance(task)
             for mode in modes:
                 rows.append(run_flight(trace, machine, mode))
                 bar.advance(task)
-    md = table(rows, ideal)
+    md = table(rows)
     print(md)
     met = [r for r in rows if r["mode"] == DEFAULT_CUEING and r["goal_met"]]
     n_def = sum(r["mode"] == DEFAULT_CUEING for r in rows)
@@ -197,6 +170,6 @@ def main(argv: list[str] | None = None) -> int:
           f"within torque/current/voltage limits on "
           f"{sum(r['within_limits'] for r in rows)} of {len(rows)} runs")
     (out / "cue_quality.md").write_text(md + "\n")
-    (out / "cue_quality.json").write_text(json.dumps({"rows": rows, "ideal_sf_ratio": ideal},
+    (out / "cue_quality.json").write_text(json.dumps({"rows": rows},
                                                      indent=2))
     return 0

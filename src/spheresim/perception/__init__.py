@@ -29,6 +29,7 @@ from .vestibular import (
     canal_model,
     direction_threshold_rad,
     otolith_model,
+    perceived_force_direction,
     perceived_rotation,
     perceived_specific_force,
 )
@@ -49,6 +50,7 @@ __all__ = [
     "otolith_model",
     "perceive",
     "perceived_rotation",
+    "perceived_force_direction",
     "perceived_specific_force",
     "perception_traces",
     "rotation_error_rad_s",

@@ -10,7 +10,9 @@ Rotation (``angular_velocity``, deg/s)
     by its perception threshold (a dead zone: a difference below threshold is not felt), its
     norm; over the flight the RMS.
 Specific-force direction (``specific_force_direction``, deg)
-    Perceived specific forces in cockpit axes. The otoliths cannot tell tilt from acceleration:
+    Perceived specific forces in cockpit axes (direction: the otolith filter of the force's
+    direction; size: of the force, :func:`~.vestibular.perceived_force_direction`, which says
+    why). The otoliths cannot tell tilt from acceleration:
     the pilot takes the direction of the felt force for the vertical, so the angle between the
     two pilots' perceived forces is the tilt the simulator's pilot wrongly perceives. Per sample
     that angle less the direction threshold (:func:`~.vestibular.direction_threshold_rad`,
@@ -49,8 +51,8 @@ from ..errors import InputError
 from .vestibular import (
     ROTATION_THRESHOLD_RAD_S,
     direction_threshold_rad,
+    perceived_force_direction,
     perceived_rotation,
-    perceived_specific_force,
 )
 
 __all__ = [
@@ -91,7 +93,7 @@ def perceive(t_s: np.ndarray, omega_I_rad_s: np.ndarray,
              sf_I_m_s2: np.ndarray | None) -> Perceived:
     """Run the vestibular model on one pilot's head motion (shapes (N,), (N, 3), (N, 3))."""
     w = perceived_rotation(t_s, omega_I_rad_s)
-    f = None if sf_I_m_s2 is None else perceived_specific_force(t_s, sf_I_m_s2)
+    f = None if sf_I_m_s2 is None else perceived_force_direction(t_s, sf_I_m_s2)
     return Perceived(omega_I_rad_s=w, sf_I_m_s2=f)
 
 

@@ -33,7 +33,9 @@ at its own size (m/s^2) and the model is a lead-lag on it (gain 1 at DC, ``tau_a
 above 0.25 Hz: the onset of a force is felt more strongly than its sustained part). The same
 filter on all three axes (the otoliths sense the gravito-inertial force vector; they cannot
 tell tilt from acceleration), so the *direction* of the perceived force is that of a linear
-filter of the force vector.
+filter of the force vector; :func:`perceived_force_direction` applies the filter to the
+force's direction (its unit vector) rather than to the vector itself, for the reason given
+there.
 
 Thresholds [1, ch. 3], on the perceived signals:
 
@@ -77,6 +79,7 @@ __all__ = [
     "canal_model",
     "direction_threshold_rad",
     "otolith_model",
+    "perceived_force_direction",
     "perceived_rotation",
     "perceived_specific_force",
 ]
@@ -223,3 +226,45 @@ def perceived_specific_force(t_s: np.ndarray, f_I_m_s2: np.ndarray, *,
         Specific force at the head, cockpit axes, m/s^2 (upright at rest ``(0, -g, 0)``).
     """
     return _simulate(otolith_model(params), t_s, f_I_m_s2)
+
+
+def perceived_force_direction(t_s: np.ndarray, f_I_m_s2: np.ndarray, *,
+                              params: OtolithParams = OtolithParams()) -> np.ndarray:
+    """Perceived specific force whose *direction* is the otolith filter of the force's direction
+    and whose *size* is that of the filtered force, cockpit axes, (N, 3), m/s^2.
+
+    The direction is ``O(u)`` normalised, ``u = f / |f|``, ``O`` the otolith lead-lag
+    (:func:`otolith_model`); the size is ``|O(f)|`` (the filtered force itself). Why not the
+    direction of ``O(f)``: the model is linear and was fitted to small forces about 1 g [2];
+    its lead (gain 2.5 above 0.25 Hz) applied to the whole vector turns a fast change of the
+    force's *size* along a fixed direction into a change of perceived *direction*. A pull-out
+    from 8.5 g to 1 g in a second (the library's loop) then gives a perceived force pointing
+    178 deg from the felt one, up instead of down, a sensation no pilot reports; on the
+    cue-quality benchmark such instants (under 5 % of the samples) made 70-98 % of a still
+    cockpit's direction error on the loop, the turns, the barrel roll and the aerobatic
+    flight, so the metric would judge the model's artefact, not the cueing. Filtering the
+    direction keeps the otoliths' lead on a change of direction (a tilt's onset is felt at
+    once) and leaves the size's onset to the size, which the metric uses only as a weight.
+    At a force below ``1e-9`` m/s^2 (free fall) the direction is held at its last value.
+
+    Parameters
+    ----------
+    t_s : (N,) array
+        Sample times, s, strictly increasing.
+    f_I_m_s2 : (N, 3) array
+        Specific force at the head, cockpit axes, m/s^2.
+    """
+    f = np.asarray(f_I_m_s2, dtype=float)
+    if f.ndim != 2 or f.shape[1:] != (3,):
+        raise InputError(f"expected a specific force of shape (N, 3), got {f.shape}")
+    n = np.linalg.norm(f, axis=1)
+    u = np.zeros_like(f)
+    last = np.array([0.0, -1.0, 0.0])  # upright until a force is seen
+    for k in range(len(f)):  # hold the last direction through free fall (rare, short)
+        if n[k] > 1e-9:
+            last = f[k] / n[k]
+        u[k] = last
+    d = perceived_specific_force(t_s, u, params=params)  # linear: the scale of u is immaterial
+    size = np.linalg.norm(perceived_specific_force(t_s, f, params=params), axis=1)
+    nd = np.linalg.norm(d, axis=1)
+    return d / np.maximum(nd, 1e-12)[:, None] * size[:, None]
