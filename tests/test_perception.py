@@ -243,3 +243,23 @@ def test_perceived_direction_ignores_the_g_level_and_leads_a_change_of_direction
     lin = perceived_specific_force(t, G * g_level[:, None] * u)
     flip = np.einsum("ij,ij->i", lin, u) / np.linalg.norm(lin, axis=1)
     assert flip.min() < 0.0
+
+
+@pytest.mark.parametrize("dt_s", [0.01, 1.0 / 60.0, 0.001])
+def test_discrete_filters_equal_lsim_of_the_published_transfer_functions(dt_s):
+    """The first-order-hold sections against scipy's continuous-time lsim, per axis, from the
+    steady state of the first input (an independent integration of the same model)."""
+    from scipy import signal
+
+    from spheresim.perception.vestibular import _simulate
+
+    rng = np.random.default_rng(7)
+    n = 3000
+    t = np.arange(n) * dt_s
+    u = np.cumsum(rng.normal(size=(n, 3)), axis=0) * 0.1 + 3.0
+    for model in (canal_model(), otolith_model()):
+        got = _simulate(model, t, u)
+        for k in range(3):
+            x0 = -np.linalg.solve(model.A, model.B[:, 0] * u[0, k])
+            ref = signal.lsim(model, u[:, k], t, X0=x0)[1]
+            np.testing.assert_allclose(got[:, k], ref, atol=1e-7 * np.abs(ref).max())

@@ -46,12 +46,13 @@ Thresholds [1, ch. 3], on the perceived signals:
   ``atan(0.17 / 9.81)`` = 1.0 deg: :func:`direction_threshold_rad`.
 
 Why this model: it is published with every parameter, is linear (so it runs as one state-space
-simulation over a whole trace, ``scipy.signal.lsim``), and it is the model motion-cueing work
-(Telban and Cardullo's own optimal and nonlinear algorithms; Reid and Nahon's evaluations) is
-judged by. The values were transcribed from [1] and [2] as cited in the cueing literature; the
-report of NASA CR-2005-213747 itself was not at hand to re-check the table layout. Merfeld's
-observer would add the brain's tilt/translation resolution; it has more
-free parameters and is not needed to compare two cockpits driven from the same aircraft.
+simulation over a whole trace: exact first-order-hold sections, ``scipy.signal.sosfilt``),
+and it is the model motion-cueing work (Telban and Cardullo's own optimal and nonlinear
+algorithms; Reid and Nahon's evaluations) is judged by. The values were transcribed from [1]
+and [2] as cited in the cueing literature; the report of NASA CR-2005-213747 itself was not at
+hand to re-check the table layout. Merfeld's observer would add the brain's tilt/translation
+resolution; it has more free parameters and is not needed to compare two cockpits driven from
+the same aircraft.
 
 References
 ----------
@@ -184,17 +185,19 @@ def _simulate(sys: signal.StateSpace, t_s: np.ndarray, u: np.ndarray) -> np.ndar
     if len(t) < 2 or np.any(np.diff(t) <= 0) or not np.all(np.isfinite(u)):
         raise InputError("expected at least 2 strictly increasing times and finite signals")
     dt = np.diff(t)
-    # lsim needs an even time base; a recorded trace with jitter is resampled onto one (its mean
-    # step) and the response interpolated back.
+    # The filters need an even time base; a recorded trace with jitter is resampled onto one
+    # (its mean step) and the response interpolated back.
     even = float(np.ptp(dt)) <= 1e-6 * float(np.mean(dt))
     tt = t - t[0] if even else np.linspace(0.0, t[-1] - t[0], len(t))
     uu = u if even else np.column_stack([np.interp(tt, t - t[0], u[:, k]) for k in range(3)])
-    A, B = sys.A, sys.B[:, 0]
-    out = np.empty_like(uu)
-    for k in range(3):
-        x0 = -np.linalg.solve(A, B * uu[0, k])
-        _, y, _ = signal.lsim(sys, uu[:, k], tt, X0=x0)
-        out[:, k] = y
+    # The input is linear between samples (as lsim takes it): the first-order-hold
+    # discretisation is exact for it, and as second-order sections it runs in C on all three
+    # axes at once (lsim per axis was most of a flight summary's time).
+    h = float(tt[1] - tt[0])
+    Ad, Bd, Cd, Dd, _ = signal.cont2discrete((sys.A, sys.B, sys.C, sys.D), h, method="foh")
+    sos = signal.zpk2sos(*signal.ss2zpk(Ad, Bd, Cd, Dd))
+    zi = signal.sosfilt_zi(sos)[:, :, None] * uu[0][None, None, :]  # adapted to the first input
+    out, _ = signal.sosfilt(sos, uu, axis=0, zi=zi)
     if not even:
         out = np.column_stack([np.interp(t - t[0], tt, out[:, k]) for k in range(3)])
     return out
