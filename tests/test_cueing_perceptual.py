@@ -197,3 +197,33 @@ def test_params_are_validated_and_loaded(tmp_path):
     with pytest.raises(InputError, match="perceptual.tilt_gain_rad_s"):
         load_cueing_params(p)
     assert isinstance(make_cueing("perceptual", CueingParams()), PerceptualCueing)
+
+
+@settings(max_examples=150, deadline=None)
+@given(q=st.tuples(st.floats(-3.2, 3.2), st.floats(-1.6, 1.6), st.floats(-3.2, 3.2)),
+       omega=st.tuples(*[st.floats(-3.0, 3.0)] * 3), prev=st.tuples(*[st.floats(-2.0, 2.0)] * 3),
+       rate=st.tuples(*[st.floats(0.05, 2.5)] * 3), acc=st.tuples(*[st.floats(0.5, 50.0)] * 3))
+def test_bounded_joint_rates_equal_scipy_bvls(q, omega, prev, rate, acc):
+    """The compiled active-set solution against scipy's BVLS (lsq_linear) on the same damped
+    least-squares problem, anywhere in the envelope, the gimbal lock (psi -> +-90 deg)
+    included; previous rates beyond a limit brake as hard as allowed."""
+    from scipy.optimize import lsq_linear
+
+    from spheresim.cueing.perceptual import _DAMPING
+
+    q, omega, prev = np.array(q), np.array(omega), np.array(prev)
+    rate, acc, dt = np.array(rate), np.array(acc), 0.01
+    qd, limited = limited_joint_rates(q, omega, prev, dt, rate_rad_s=rate, accel_rad_s2=acc)
+    S = velocity_jacobians(q)[2]
+    lam = math.sqrt(_DAMPING)
+    A = np.vstack([S, lam * np.eye(3)])
+    b = np.concatenate([omega, lam * prev])
+    lo = np.maximum(-rate, prev - acc * dt)
+    hi = np.minimum(rate, prev + acc * dt)
+    lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
+    assert np.all(qd >= lo - 1e-12) and np.all(qd <= hi + 1e-12)
+    ref = lsq_linear(A, b, bounds=(lo, hi), method="bvls", tol=1e-14).x
+    cost = lambda x: float(np.sum((A @ x - b) ** 2))  # noqa: E731
+    assert cost(qd) <= cost(np.clip(ref, lo, hi)) + 1e-10 * (1.0 + cost(ref))
+    free = np.linalg.lstsq(A, b, rcond=None)[0]
+    assert limited == (not (np.all(free >= lo) and np.all(free <= hi)))

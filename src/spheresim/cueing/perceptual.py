@@ -30,9 +30,13 @@ Lock-aware limiting (``limits``, the machine's :class:`~spheresim.control.shapin
     The commanded angular velocity ``omega`` becomes joint rates through the inner ring's
     velocity Jacobian, ``omega = S_I(q) qd``
     (:func:`spheresim.model.kinematics.velocity_jacobians`).
-    Each step the joint rates are the bounded least-squares solution (``scipy.optimize.lsq_linear``)
-    of ``S_I(q) qd = omega`` within ``|qd| <= rate`` and ``|qd - qd_prev| <= accel dt``, with a
-    small pull towards ``qd_prev`` (damping ``1e-6``: unique near the lock). So the cockpit gets
+    Each step the joint rates are the bounded least-squares solution of ``S_I(q) qd = omega``
+    within ``|qd| <= rate`` and ``|qd - qd_prev| <= accel dt``, with a small pull towards
+    ``qd_prev`` (damping ``1e-6``: unique near the lock). It is solved exactly by enumerating
+    the 27 active sets of the three bounds (:func:`_bounded_rates`): the problem is strictly
+    convex, so its minimiser is the best feasible candidate; a deliberate choice over
+    ``scipy.optimize.lsq_linear`` (BVLS, the test's reference), which cannot run inside the
+    compiled step and costs ~0.5 ms a call. So the cockpit gets
     the angular velocity nearest the one asked for that the rings can give at the current
     configuration: near the gimbal lock (``cos psi -> 0``), where ``S_I`` loses a direction,
     that direction is given up, not the orientation as a whole, and the ring rates stay within
@@ -47,6 +51,11 @@ unaccelerated flight, ``R_nb^T (0, 0, -g)``, is used: the felt force is then pul
 aircraft's attitude at the tilt-coordination rate (``--cueing attitude`` shows an
 attitude-only flight's attitude one to one).
 
+The whole step is one compiled function, :func:`perceptual_step`, on a parameter row
+(:data:`PERCEPTUAL`, a :class:`~spheresim.blocks.Layout`) and an explicit state row
+(:data:`STATE`: joint angles, joint rates, the high-pass and low-pass states);
+:class:`PerceptualCueing` packs the row once and calls it per sample.
+
 Parameters: ``[perceptual]`` in ``defaults.toml``. Hazard: the rotation about the vertical is
 unbounded by design (the rings turn without end); the rates and accelerations are bounded by the
 machine's limits here and again by the shaper and the supervisor.
@@ -57,18 +66,18 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numba as nb
 import numpy as np
-from scipy.optimize import lsq_linear
 
+from ..blocks import Field, Layout
 from ..errors import InputError
 from ..model.inverse_kinematics import joint_angles
-from ..model.kinematics import orientation, rot_y, velocity_jacobians
+from ..model.kinematics import orientation, rot_y
 from .attitude import (
     CueTarget,
     P,
     _angle,
     _check_dt,
-    _cross3,
     _heading_of,
     _readonly,
     _sf_direction_or_none,
@@ -79,11 +88,178 @@ from .attitude import (
 from .params import CueingParams, PerceptualParams
 from .washout import _minimal_rotation
 
-__all__ = ["PerceptualCueing", "limited_joint_rates"]
+__all__ = ["PERCEPTUAL", "STATE", "PerceptualCueing", "limited_joint_rates", "perceptual_step"]
 
 #: Damping of the least-squares joint-rate solution towards the previous rates (rad^2/s^2 scale):
 #: makes it unique at the lock, negligible elsewhere (relative error ~1e-6 / sigma_min^2).
 _DAMPING = 1e-6
+
+#: The perceptual block's parameter row (``[perceptual]`` of defaults.toml and the machine's
+#: joint limits; an infinite limit: unlimited).
+PERCEPTUAL = Layout("perceptual", [
+    Field("onset_scale", unit="-", doc="scale of the rotations not about the felt vertical",
+          lower=0.0),
+    Field("onset_cutoff_rad_s", unit="rad/s", doc="cut-off of their order-1 high-pass",
+          lower=0.0, lower_open=True),
+    Field("tilt_gain_rad_s", unit="1/s", doc="tilt rate per rad of felt-force error", lower=0.0),
+    Field("tilt_rate_limit_rad_s", unit="rad/s", doc="largest tilt-coordination rate",
+          lower=0.0),
+    Field("sf_weight_full_m_s2", unit="m/s^2",
+          doc="specific force from which its direction counts fully", lower=0.0,
+          lower_open=True),
+    Field("sf_lowpass_cutoff_rad_s", unit="rad/s", doc="order-1 low-pass of the specific force",
+          lower=0.0, lower_open=True),
+    Field("rate_limit_rad_s", size=3, unit="rad/s", doc="joint rate limits (inf: none)",
+          lower=0.0, lower_open=True, finite=False),
+    Field("accel_limit_rad_s2", size=3, unit="rad/s^2",
+          doc="joint acceleration limits (inf: none)", lower=0.0, lower_open=True,
+          finite=False),
+])
+#: The perceptual block's state row.
+STATE = Layout("perceptual_state", [
+    Field("q", size=3, unit="rad", doc="joint angles (theta, psi, phi)"),
+    Field("qd", size=3, unit="rad/s", doc="joint rates"),
+    Field("hp_x", size=3, unit="rad", doc="state of the onset high-pass"),
+    Field("f_lp", size=3, unit="m/s^2", doc="low-passed aircraft specific force, cockpit axes"),
+])
+_ONSET, _ONSET_C = PERCEPTUAL.offset("onset_scale"), PERCEPTUAL.offset("onset_cutoff_rad_s")
+_TILT_K = PERCEPTUAL.offset("tilt_gain_rad_s")
+_TILT_MAX = PERCEPTUAL.offset("tilt_rate_limit_rad_s")
+_W_FULL = PERCEPTUAL.offset("sf_weight_full_m_s2")
+_LP_C = PERCEPTUAL.offset("sf_lowpass_cutoff_rad_s")
+_RATE, _ACC = PERCEPTUAL.offset("rate_limit_rad_s"), PERCEPTUAL.offset("accel_limit_rad_s2")
+_Q, _QD, _HP, _FLP = (STATE.offset(n) for n in ("q", "qd", "hp_x", "f_lp"))
+
+
+@nb.njit(cache=True)
+def _jacobian_inner(q, S):
+    """S_I(q) (inner ring's own-frame angular velocity per joint rate) into ``S`` (3, 3):
+    ``spheresim.model.kinematics.velocity_jacobians(q)[2]``."""
+    cp, sp = math.cos(q[1]), math.sin(q[1])
+    cf, sf = math.cos(q[2]), math.sin(q[2])
+    S[0, 0], S[0, 1], S[0, 2] = cf * cp, sf, 0.0
+    S[1, 0], S[1, 1], S[1, 2] = -sf * cp, cf, 0.0
+    S[2, 0], S[2, 1], S[2, 2] = sp, 0.0, 1.0
+
+
+@nb.njit(cache=True)
+def _orientation(q, R):
+    """R_BI = Rx(theta) Ry(psi) Rz(phi) into ``R`` (3, 3) (``model.kinematics.orientation``)."""
+    ct, st = math.cos(q[0]), math.sin(q[0])
+    cp, sp = math.cos(q[1]), math.sin(q[1])
+    cf, sf = math.cos(q[2]), math.sin(q[2])
+    R[0, 0], R[0, 1], R[0, 2] = cp * cf, -cp * sf, sp
+    R[1, 0] = ct * sf + st * sp * cf
+    R[1, 1] = ct * cf - st * sp * sf
+    R[1, 2] = -st * cp
+    R[2, 0] = st * sf - ct * sp * cf
+    R[2, 1] = st * cf + ct * sp * sf
+    R[2, 2] = ct * cp
+
+
+@nb.njit(cache=True)
+def _solve_sub(H, g, x, mask):
+    """Solve the normal equations of the free variables (``mask``) with the others fixed at
+    ``x``, in place; Gaussian elimination with partial pivoting on at most 3 unknowns (``H``
+    is symmetric positive definite: the damping makes every principal submatrix so)."""
+    idx = np.empty(3, dtype=np.int64)
+    n = 0
+    for i in range(3):
+        if mask[i]:
+            idx[n] = i
+            n += 1
+    A = np.zeros((3, 4))
+    for a in range(n):
+        i = idx[a]
+        r = g[i]
+        for j in range(3):
+            if not mask[j]:
+                r -= H[i, j] * x[j]
+        for e in range(n):
+            A[a, e] = H[i, idx[e]]
+        A[a, 3] = r
+    for c in range(n):
+        piv = c
+        for r in range(c + 1, n):
+            if abs(A[r, c]) > abs(A[piv, c]):
+                piv = r
+        if piv != c:
+            for e in range(4):
+                A[c, e], A[piv, e] = A[piv, e], A[c, e]
+        for r in range(c + 1, n):
+            f = A[r, c] / A[c, c]
+            for e in range(c, 4):
+                A[r, e] -= f * A[c, e]
+    for c in range(n - 1, -1, -1):
+        v = A[c, 3]
+        for e in range(c + 1, n):
+            v -= A[c, e] * x[idx[e]]
+        x[idx[c]] = v / A[c, c]
+
+
+@nb.njit(cache=True)
+def _bounded_rates(S, omega, qd_prev, lo, hi, qd):
+    """Minimise ``|S x - omega|^2 + d |x - qd_prev|^2`` over ``lo <= x <= hi`` into ``qd``;
+    returns whether a bound is active. Exact: the unconstrained minimiser if it is within the
+    box, else the least-cost feasible candidate among the 26 other active sets of the three
+    bounds, each with its reduced normal equations (the problem is strictly convex, so its
+    minimiser is one of them: module docstring)."""
+    H = S.T @ S
+    g = S.T @ omega
+    for i in range(3):
+        H[i, i] += _DAMPING
+        g[i] += _DAMPING * qd_prev[i]
+    x = np.zeros(3)
+    mask = np.ones(3, dtype=np.bool_)
+    _solve_sub(H, g, x, mask)
+    inside = True
+    for i in range(3):
+        if x[i] < lo[i] or x[i] > hi[i]:
+            inside = False
+    if inside:
+        qd[:] = x
+        return False
+    best = np.inf
+    for code in range(1, 27):
+        c = code
+        feasible = True
+        for i in range(3):  # 0 free, 1 at lo, 2 at hi
+            k = c % 3
+            c //= 3
+            mask[i] = k == 0
+            if k == 1:
+                x[i] = lo[i]
+            elif k == 2:
+                x[i] = hi[i]
+            if not math.isfinite(x[i]) and k != 0:
+                feasible = False
+        if not feasible:
+            continue
+        _solve_sub(H, g, x, mask)
+        for i in range(3):
+            if mask[i] and (x[i] < lo[i] - 1e-12 or x[i] > hi[i] + 1e-12):
+                feasible = False
+        if not feasible:
+            continue
+        cost = 0.5 * (x @ (H @ x)) - g @ x
+        if cost < best:
+            best = cost
+            qd[:] = x
+    for i in range(3):
+        qd[i] = min(max(qd[i], lo[i]), hi[i])
+    return True
+
+
+@nb.njit(cache=True)
+def _rates_within(S, omega, qd_prev, dt, rate, accel, qd):
+    """Joint rates nearest ``omega`` within the rate and acceleration limits into ``qd``;
+    returns whether the limits changed the solution (:func:`limited_joint_rates`)."""
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for i in range(3):
+        a, b = max(-rate[i], qd_prev[i] - accel[i] * dt), min(rate[i], qd_prev[i] + accel[i] * dt)
+        lo[i], hi[i] = (a, b) if a <= b else (b, a)  # beyond a limit: brake as hard as allowed
+    return _bounded_rates(S, omega, qd_prev, lo, hi, qd)
 
 
 def limited_joint_rates(q: np.ndarray, omega_I: np.ndarray, qd_prev: np.ndarray, dt: float, *,
@@ -111,21 +287,92 @@ def limited_joint_rates(q: np.ndarray, omega_I: np.ndarray, qd_prev: np.ndarray,
     limited : bool
         Whether the limits changed the solution.
     """
-    S = velocity_jacobians(q)[2]
-    lam = math.sqrt(_DAMPING)
-    A = np.vstack([S, lam * np.eye(3)])
-    b = np.concatenate([omega_I, lam * qd_prev])
-    qd = np.linalg.lstsq(A, b, rcond=None)[0]
-    if rate_rad_s is None or accel_rad_s2 is None:
-        return qd, False
-    lo = np.maximum(-rate_rad_s, qd_prev - accel_rad_s2 * dt)
-    hi = np.minimum(rate_rad_s, qd_prev + accel_rad_s2 * dt)
-    if np.any(lo > hi):  # the previous rates were beyond a limit: brake as hard as allowed
-        lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
-    if np.all(qd >= lo) and np.all(qd <= hi):
-        return qd, False
-    res = lsq_linear(A, b, bounds=(lo, hi), method="bvls")
-    return np.clip(res.x, lo, hi), True
+    S = np.empty((3, 3))
+    q = np.asarray(q, dtype=float)
+    _jacobian_inner(q, S)
+    inf = np.full(3, np.inf)
+    rate = inf if rate_rad_s is None or accel_rad_s2 is None else \
+        np.asarray(rate_rad_s, dtype=float)
+    acc = inf if rate_rad_s is None or accel_rad_s2 is None else \
+        np.asarray(accel_rad_s2, dtype=float)
+    qd = np.empty(3)
+    limited = _rates_within(S, np.asarray(omega_I, dtype=float),
+                            np.asarray(qd_prev, dtype=float), float(dt), rate, acc, qd)
+    return qd, bool(limited)
+
+
+@nb.njit(cache=True)
+def perceptual_step(par, x, f_I, w_a, dt, R_out, omega_out):
+    """One step of the perceptual law (module docstring), in place.
+
+    Parameters
+    ----------
+    par : (len(PERCEPTUAL),) array
+        Parameter row.
+    x : (len(STATE),) array
+        State row, advanced by ``dt``.
+    f_I : (3,) array
+        The aircraft's specific force, cockpit axes, m/s^2.
+    w_a : (3,) array
+        The aircraft's angular velocity, cockpit axes, rad/s.
+    dt : float
+        Step, s (> 0).
+    R_out : (3, 3) array
+        Receives the target orientation R_BI.
+    omega_out : (3,) array
+        Receives the target angular velocity, cockpit axes, rad/s.
+
+    Returns
+    -------
+    bool
+        Whether the joint limits changed the commanded rates.
+    """
+    q = x[_Q:_Q + 3]
+    qd = x[_QD:_QD + 3]
+    hp = x[_HP:_HP + 3]
+    f_lp = x[_FLP:_FLP + 3]
+    _orientation(q, R_out)
+    u_s = -R_out[1, :]  # felt force direction, cockpit axes
+    k = 1.0 - math.exp(-par[_LP_C] * dt)
+    for i in range(3):
+        f_lp[i] += k * (f_I[i] - f_lp[i])
+    n_a = math.sqrt(f_lp @ f_lp)
+    w = min(1.0, n_a / par[_W_FULL])
+    w_par = (w_a @ u_s) * u_s
+    w_perp = w_a - w_par
+    c = par[_ONSET_C]
+    e = math.exp(-c * dt)
+    omega = np.empty(3)
+    for i in range(3):
+        hp[i] = e * hp[i] + (1.0 - e) / c * w_perp[i]
+        onset = w_perp[i] - c * hp[i]  # HP(w_perp) = s / (s + c) w_perp
+        omega[i] = w_par[i] + (1.0 - w) * w_perp[i] + w * par[_ONSET] * onset
+    if n_a > 1e-3:
+        u_a = f_lp / n_a
+        axis = np.cross(u_a, u_s)
+        s = math.sqrt(axis @ axis)
+        ang = math.atan2(s, u_a @ u_s)
+        if ang > 1e-9:
+            if s < 1e-9:  # opposite: any axis perpendicular to u_s
+                axis = np.cross(u_s, np.array([1.0, 0.0, 0.0]))
+                if math.sqrt(axis @ axis) < 0.5:
+                    axis = np.cross(u_s, np.array([0.0, 0.0, 1.0]))
+                s = math.sqrt(axis @ axis)
+            rate = min(par[_TILT_K] * ang, par[_TILT_MAX], ang / dt)
+            for i in range(3):
+                omega[i] += w * rate * axis[i] / s
+    S = np.empty((3, 3))
+    _jacobian_inner(q, S)
+    qd_new = np.empty(3)
+    limited = _rates_within(S, omega, qd.copy(), dt, par[_RATE:_RATE + 3],
+                            par[_ACC:_ACC + 3], qd_new)
+    for i in range(3):
+        q[i] += qd_new[i] * dt
+        qd[i] = qd_new[i]
+    _orientation(q, R_out)
+    _jacobian_inner(q, S)
+    omega_out[:] = S @ qd
+    return limited
 
 
 class PerceptualCueing:
@@ -160,19 +407,34 @@ class PerceptualCueing:
             raise InputError("params: expected CueingParams or PerceptualParams, got "
                              f"{type(params).__name__}")
         self.params = params
-        self._rate = None if limits is None else np.asarray(limits.rate_rad_s, dtype=float)
-        self._accel = None if limits is None else np.asarray(limits.accel_rad_s2, dtype=float)
-        # Order-1 filters in closed form (exact for an input held over the step): the high-pass
-        # state x' = -c x + u (HP output u - c x) and the specific force's low-pass.
-        self._hp_x = np.zeros(3)
-        self._f_lp = np.zeros(3)
-        self.q: np.ndarray | None = None
-        self.qd = np.zeros(3)
+        inf = np.full(3, np.inf)
+        self._par = PERCEPTUAL.pack(
+            onset_scale=params.onset_scale, onset_cutoff_rad_s=params.onset_cutoff_rad_s,
+            tilt_gain_rad_s=params.tilt_gain_rad_s,
+            tilt_rate_limit_rad_s=math.radians(params.tilt_rate_limit_deg_s),
+            sf_weight_full_m_s2=params.sf_weight_full_g * params.gravity_m_s2,
+            sf_lowpass_cutoff_rad_s=params.sf_lowpass_cutoff_rad_s,
+            rate_limit_rad_s=inf if limits is None else limits.rate_rad_s,
+            accel_limit_rad_s2=inf if limits is None else limits.accel_rad_s2)
+        self._x = np.zeros(len(STATE))
+        self._R = np.empty((3, 3))
+        self._omega = np.empty(3)
+        self._reset = False
+
+    @property
+    def q(self) -> np.ndarray | None:
+        """The block's joint angles, rad (None before :meth:`reset`)."""
+        return self._x[_Q:_Q + 3].copy() if self._reset else None
+
+    @property
+    def qd(self) -> np.ndarray:
+        """The block's joint rates, rad/s."""
+        return self._x[_QD:_QD + 3].copy()
 
     @property
     def is_reset(self) -> bool:
         """Whether the block has a state (a sample has been seen since construction)."""
-        return self.q is not None
+        return self._reset
 
     def _sf_I(self, sample: Any) -> np.ndarray:
         f = getattr(sample, "specific_force_body_m_s2", None)
@@ -193,57 +455,27 @@ class PerceptualCueing:
         if np.linalg.norm(f) > 1e-3:
             d, d_star = T[1, :], -_unit(f)
             T = T @ _minimal_rotation(d, d_star, _angle(d, d_star)).T
-        self.q = joint_angles(T)
-        self.qd = np.zeros(3)
-        self._hp_x = np.zeros(3)
-        self._f_lp = f.copy()
+        self._x[:] = 0.0
+        self._x[_Q:_Q + 3] = joint_angles(T)
+        self._x[_FLP:_FLP + 3] = f
+        self._reset = True
+        self._R[:] = orientation(self._x[_Q:_Q + 3])
+        self._omega[:] = 0.0
         return self._target(sample, limited=False)
 
     def step(self, sample: Any, dt: float) -> CueTarget:
         """Advance by ``dt`` (s) to ``sample`` and return the cue target for it."""
         dt = _check_dt(dt)
-        if self.q is None:
+        if not self._reset:
             return self.reset(sample)
-        p = self.params
-        R = orientation(self.q)
-        u_s = -R[1, :]  # felt force direction, cockpit axes
-        c = p.sf_lowpass_cutoff_rad_s
-        self._f_lp = self._f_lp + (1.0 - math.exp(-c * dt)) * (self._sf_I(sample) - self._f_lp)
-        f_a = self._f_lp
-        n_a = float(np.linalg.norm(f_a))
-        w = min(1.0, n_a / (p.sf_weight_full_g * p.gravity_m_s2))
         w_a = P @ np.asarray(sample.omega_body_rad_s, dtype=float)
-        w_par = float(w_a @ u_s) * u_s
-        w_perp = w_a - w_par
-        c = p.onset_cutoff_rad_s
-        e = math.exp(-c * dt)
-        self._hp_x = e * self._hp_x + (1.0 - e) / c * w_perp
-        onset = w_perp - c * self._hp_x  # HP(w_perp) = s / (s + c) w_perp
-        omega = w_par + (1.0 - w) * w_perp + w * p.onset_scale * onset
-        if n_a > 1e-3:
-            u_a = f_a / n_a
-            axis = _cross3(u_a, u_s)
-            s = float(np.linalg.norm(axis))
-            ang = _angle(u_s, u_a)
-            if ang > 1e-9:
-                if s < 1e-9:  # opposite: any axis perpendicular to u_s
-                    axis = _cross3(u_s, [1.0, 0.0, 0.0])
-                    if np.linalg.norm(axis) < 0.5:
-                        axis = _cross3(u_s, [0.0, 0.0, 1.0])
-                    s = float(np.linalg.norm(axis))
-                rate = min(p.tilt_gain_rad_s * ang, math.radians(p.tilt_rate_limit_deg_s),
-                           ang / dt)
-                omega = omega + w * rate * axis / s
-        qd, limited = limited_joint_rates(self.q, omega, self.qd, dt, rate_rad_s=self._rate,
-                                          accel_rad_s2=self._accel)
-        self.q = self.q + qd * dt
-        self.qd = qd
-        return self._target(sample, limited=limited)
+        limited = perceptual_step(self._par, self._x, self._sf_I(sample), w_a, dt, self._R,
+                                  self._omega)
+        return self._target(sample, limited=bool(limited))
 
     def _target(self, sample: Any, *, limited: bool) -> CueTarget:
-        assert self.q is not None and self.qd is not None, "reset() sets the joint state"
-        R_T = orientation(self.q)
-        omega = velocity_jacobians(self.q)[2] @ self.qd
+        R_T = self._R.copy()
+        omega = self._omega.copy()
         return CueTarget(
             t_s=float(sample.t_s),
             R_BI=_readonly(R_T),
