@@ -8,10 +8,13 @@ voltages against their limits (when the log's events carry them); ``timing.png``
 time per tick. ``replay.json`` summarises the log.
 
 Where the run had a live source, the plots of ``spheresim fly`` (``aircraft_vs_cockpit.png``,
-``tracking.png``, ``effort.png``) are made as well, from the log's rows at which a new source
-sample was accepted (the source's time base, as in ``fly``), with the machine, cueing and
-controller recorded in the log's ``run_start`` event; the aircraft's body rates are derived
-from its logged attitude.
+``tracking.png``, ``effort.png``, and what the pilot perceives: ``perception.png``,
+``felt_force.png``) are made as well, by fly's own functions, from the log's rows at which a
+new source sample was played while engaged (the source's time base, as in ``fly``:
+:func:`~spheresim.runtime.log_flight.flight_of_log`), with the machine, cueing and controller
+recorded in the log's ``run_start`` event and the aircraft's body rates and specific force from
+the log's source columns. ``replay.json`` carries the cue-quality metric of those rows
+(``cue_quality``, the figure ``spheresim run`` reports).
 """
 
 from __future__ import annotations
@@ -175,6 +178,9 @@ def replay(log: str | Path | LogData, out_dir: str | Path, *,
     plt.close(fig)
     files["timing"] = "timing.png"
 
+    from ..runtime.log_flight import cue_quality_of_log
+
+    cue_quality = cue_quality_of_log(log)
     try:
         fly_files, fly_note = _fly_plots(log, out)
     except Exception as exc:  # the runtime plots above stand on their own
@@ -197,6 +203,7 @@ def replay(log: str | Path | LogData, out_dir: str | Path, *,
         "missing_columns": log.missing_columns,
         "skipped_rows": log.skipped_rows,
         "fly_plots": fly_note,
+        "cue_quality": cue_quality,
         "files": files,
     }
     (out / "replay.json").write_text(json.dumps(summary, indent=2, default=str))
@@ -204,58 +211,13 @@ def replay(log: str | Path | LogData, out_dir: str | Path, *,
     return summary
 
 
-def _fly_result(log):
-    """A :class:`~spheresim.pipeline.fly.FlyResult` of the log's rows with a new source sample,
-    or the reason there is none."""
-    from ..model.kinematics import orientation
-    from ..model.machine import load_machine
-    from ..model.plant import Plant
-    from ..pipeline.fly import FlyResult
-    from ..sources.base import FlightTrace, _euler321_to_R
-    from ..sources.csv_source import body_rates_from_orientation
-
-    start = next((e for e in log.events if e.get("kind") == "run_start"), {})
-    st = log["source_t_s"]
-    ok = np.isfinite(st) & np.isin(log.state, ["engaged"])
-    new = np.flatnonzero(ok & np.r_[True, st[1:] != st[:-1]])
-    if len(new) < 3:
-        return None, "fly plots skipped: fewer than 3 source samples while engaged"
-    name = start.get("machine")
-    if not name:
-        return None, "fly plots skipped: the log names no machine (no run_start event)"
-    machine = load_machine(name)
-    t = log.t[new]
-    eul = np.radians(np.c_[log["source_roll_deg"], log["source_pitch_deg"],
-                           log["source_heading_deg"]][new])
-    R_nb = _euler321_to_R(eul[:, 0], eul[:, 1], eul[:, 2])
-    trace = FlightTrace(t_s=t, R_nb=R_nb, euler_rad=eul,
-                        omega_body_rad_s=body_rates_from_orientation(t, R_nb),
-                        name=str(start.get("source", "run log")))
-
-    def cols(*names):
-        return np.c_[tuple(log[n][new] for n in names)]
-
-    q_target = cols("theta_target_rad", "psi_target_rad", "phi_target_rad")
-    x = cols("theta_rad", "psi_rad", "phi_rad", "theta_dot_rad_s", "psi_dot_rad_s", "phi_dot_rad_s",
-             "i_outer_A", "i_middle_A", "i_inner_A")
-    plant = Plant.from_machine(machine)
-    res = FlyResult(trace=trace, machine=machine, cueing=str(start.get("cueing", "?")),
-                    controller=str(start.get("controller", "?")),
-                    target_R_BI=np.array([orientation(q) for q in q_target]),
-                    q_target=q_target, q_ref=cols("theta_ref_rad", "psi_ref_rad", "phi_ref_rad"),
-                    qd_ref=cols("theta_dot_ref_rad_s", "psi_dot_ref_rad_s", "phi_dot_ref_rad_s"),
-                    x=x,
-                    v=cols("v_outer_V", "v_middle_V", "v_inner_V"),
-                    shaft_torque=plant.motors.shaft_torque(x[:, 6:9]),
-                    capability_exceeded=np.zeros((len(new), 3), dtype=bool))
-    return res, f"{len(new)} source samples while engaged"
-
-
 def _fly_plots(log, out: Path) -> tuple[dict, str]:
-    """The ``spheresim fly`` plots of the engaged part of a log."""
-    res, note = _fly_result(log)
+    """The ``spheresim fly`` plots of the engaged part of a log (perception ones included)."""
+    from ..runtime.log_flight import flight_of_log
+
+    res, note = flight_of_log(log)
     if res is None:
-        return {}, note
+        return {}, f"fly plots skipped: {note}"
     from .fly_figures import plot_all
 
     return plot_all(res, out), note

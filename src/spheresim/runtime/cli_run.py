@@ -60,6 +60,15 @@ RUN_REPORT_MEANING: dict[str, str] = {
     "live": "live chain: epochs (resynchronisations), hold_steps (segments held for a late "
             "sample), gate_resyncs",
     "log": "the tick log and event log written",
+    "cue_quality": "perceived-motion error of the simulator's pilot against the aircraft's "
+                   "(spheresim.perception, the metric of fly's summary), over the source "
+                   "samples played while engaged: angular_velocity_error_deg_s and "
+                   "angular_velocity_still_deg_s (rms, deg/s: the simulator's, and a cockpit "
+                   "that never moves), sf_direction_error_deg and sf_direction_still_deg "
+                   "(weighted rms of the felt-force direction error, deg; null when the source "
+                   "gives no specific force), their ratios angular_velocity_ratio, "
+                   "sf_direction_ratio and mean_ratio (no unit; 0 perfect, 1 no better than "
+                   "not moving), samples (count), note (the rows used, or why it is null)",
 }
 
 
@@ -251,6 +260,15 @@ def cmd_run(args) -> int:
 
         prepare_file(args.log, flag="--log", force=args.force,
                      companions=[events_path_for(args.log)])
+        log_path, tmp_dir = Path(args.log), None
+    else:
+        # The cue-quality metric is computed from the tick log after the run: without --log
+        # the log goes to a temporary directory, removed afterwards. Not an in-memory buffer:
+        # a live session runs until quit, and the log's writer process bounds the memory.
+        import tempfile
+
+        tmp_dir = tempfile.TemporaryDirectory(prefix="spheresim-run-")
+        log_path = Path(tmp_dir.name) / "run.csv"
     machine = load_machine(args.machine)
     drive = build_drive(args.drive, machine, rate_hz=args.rate_hz,
                         jitter_s=args.drive_jitter_ms * 1e-3, allow_remote=args.allow_remote,
@@ -264,7 +282,7 @@ def cmd_run(args) -> int:
         loop = RealTimeLoop(source, machine, drive=drive, cueing=args.cueing,
                             controller=args.controller, rate_hz=args.rate_hz,
                             watchdog_s=args.watchdog_s, park_after_s=args.park_after_s,
-                            log_path=args.log, machine_spec=args.machine,
+                            log_path=log_path, machine_spec=args.machine,
                             cueing_params=args.cueing_config,
                             command_port=None if args.no_estop_port else args.estop_port,
                             command_token=args.command_token,
@@ -276,9 +294,14 @@ def cmd_run(args) -> int:
                             clock=MonotonicClock(1.0 / args.rate_hz,
                                                  spin_s=args.spin_us * 1e-6))
         report = loop.run(duration)
+        out = report.to_json()
+        out["cue_quality"] = _cue_quality(log_path, machine)
     finally:
         drive.close()
-    out = report.to_json()
+        if tmp_dir is not None:
+            tmp_dir.cleanup()
+    if tmp_dir is not None:
+        out.pop("log", None)  # a temporary log is not one the user has
     if args.json:
         # Self-describing, as fly's summary: what each top-level key means, with its unit.
         out["meaning"] = {k: v for k, v in RUN_REPORT_MEANING.items() if k in out}
@@ -302,7 +325,25 @@ def cmd_run(args) -> int:
               f"{out['tick_us']['max']:.0f} µs; packets {pk['received']} received, "
               f"{pk['accepted']} accepted, rejected {pk['rejected'] or 'none'}"
               + (f"; log {args.log}" if args.log else ""))
+        from .log_flight import describe_cue_quality
+
+        print(describe_cue_quality(out["cue_quality"]))
     return 0 if out["final_state"] == "parked" else 1
+
+
+def _cue_quality(log_path: Path, machine) -> dict:
+    """The cue-quality metric of the run's tick log (:func:`~.log_flight.cue_quality_of_log`);
+    a log that cannot be read gives the metric's keys as None and says why in ``note``."""
+    from ..errors import SpheresimError
+    from .log import read_log
+    from .log_flight import CUE_QUALITY_KEYS, cue_quality_of_log
+
+    try:
+        log = read_log(log_path)
+    except SpheresimError as exc:  # e.g. the disk was full: the run's report stands
+        return {**dict.fromkeys(CUE_QUALITY_KEYS), "samples": 0,
+                "note": f"not computed: {exc}"[:300]}
+    return cue_quality_of_log(log, machine=machine)
 
 
 def cmd_replay(args) -> int:

@@ -13,8 +13,11 @@ Files
 -----
 ``PATH`` (CSV, header line, then a row per tick): :data:`COLUMNS`. Angles in rad, rates in
 rad/s, accelerations in rad/s², currents in A, voltages in V (the command after the limits),
-the source's attitude in degrees (the last accepted sample; empty before the first),
-``tick_us`` the tick's compute time.
+``tick_us`` the tick's compute time. The source columns (:data:`SOURCE_COLUMNS`) are those of
+the sample the tick plays, the last accepted one (NaN before the first): its time, attitude in
+degrees, body rates (rad/s, body axes) and body-axis specific force (m/s², NaN when the source
+gives none): what the cue-quality metric of ``spheresim run`` needs of the aircraft
+(:mod:`~spheresim.runtime.log_flight`).
 
 ``PATH`` with the suffix replaced by ``.events.jsonl``: one JSON object per line with at least
 ``t`` (loop time, s) and ``kind``: ``run_start`` (with ``clock_t0_ns``, the monotonic clock at
@@ -42,12 +45,19 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["COLUMNS", "LogData", "RunLog", "events_path_for", "read_log"]
+__all__ = ["COLUMNS", "SOURCE_COLUMNS", "LogData", "RunLog", "SourceFields", "events_path_for",
+           "read_log"]
+
+#: The columns of the source sample a tick plays (they follow ``t_s, state, mode``).
+SOURCE_COLUMNS: tuple[str, ...] = (
+    "source_t_s", "source_roll_deg", "source_pitch_deg", "source_heading_deg",
+    "source_p_rad_s", "source_q_rad_s", "source_r_rad_s",
+    "source_fx_m_s2", "source_fy_m_s2", "source_fz_m_s2",
+)
 
 #: Columns of the tick log, in order.
 COLUMNS: tuple[str, ...] = (
-    "t_s", "state", "mode", "source_t_s", "source_roll_deg", "source_pitch_deg",
-    "source_heading_deg",
+    "t_s", "state", "mode", *SOURCE_COLUMNS,
     "theta_target_rad", "psi_target_rad", "phi_target_rad",
     "theta_ref_rad", "psi_ref_rad", "phi_ref_rad",
     "theta_dot_ref_rad_s", "psi_dot_ref_rad_s", "phi_dot_ref_rad_s",
@@ -58,8 +68,39 @@ COLUMNS: tuple[str, ...] = (
     "tick_us", "drive_ok", "fault_latched",
 )
 _STRING_COLUMNS = ("state", "mode")
+_NO_SOURCE = (math.nan,) * len(SOURCE_COLUMNS)
 _FORMAT = "%.6f,%s,%s," + ",".join(["%.10g"] * (len(COLUMNS) - 3)) + "\n"
 _STOP = object()
+
+
+class SourceFields:
+    """The :data:`SOURCE_COLUMNS` of a tick row, from the sample the tick plays.
+
+    Call it with the live chain's last accepted sample (a
+    :class:`~spheresim.runtime.live_chain.CheckedSample`, or None before the first) on every
+    tick: the values are computed once per sample and the same tuple is returned until the
+    sample changes (a checked sample is immutable), so the tick pays one identity test.
+    """
+
+    def __init__(self) -> None:
+        self._sample: object = None
+        self._values: tuple = _NO_SOURCE
+
+    def __call__(self, sample) -> tuple:
+        """The source values (:data:`SOURCE_COLUMNS` order) of ``sample``."""
+        if sample is not self._sample:
+            self._sample = sample
+            self._values = _NO_SOURCE if sample is None else self._of(sample)
+        return self._values
+
+    @staticmethod
+    def _of(s) -> tuple:
+        eul = s.euler_rad
+        w = s.omega_body_rad_s
+        f = s.specific_force_body_m_s2
+        force = (math.nan,) * 3 if f is None else (float(f[0]), float(f[1]), float(f[2]))
+        return (float(s.t_s), math.degrees(eul[0]), math.degrees(eul[1]), math.degrees(eul[2]),
+                float(w[0]), float(w[1]), float(w[2]), *force)
 
 
 def events_path_for(path: str | Path) -> Path:

@@ -53,7 +53,7 @@ from .clock import FakeClock, MonotonicClock
 from .commands import CommandPort, KeyboardCommands, check_token, new_token
 from .drives import Drive, DriveFeedback, SimDrive
 from .live_chain import CUEING_MODES, LiveChain, SampleGate
-from .log import COLUMNS, RunLog
+from .log import COLUMNS, RunLog, SourceFields
 from .supervisor import Supervisor, SupervisorConfig, SupervisorOutput
 
 if TYPE_CHECKING:  # imported where it is started (only a real-time run needs its process)
@@ -237,6 +237,7 @@ class RealTimeLoop:
         if compiled_controller:
             self.ctl = CompiledController(self.ctl)
         self._rows: list[tuple] = []
+        self._source_fields = SourceFields()
         self._quit = False
         self.port: CommandPort | None = None
         self.log: RunLog | None = None
@@ -483,12 +484,7 @@ class RealTimeLoop:
 
     def _row(self, t: float, tick_us: float) -> tuple:
         sup, chain = self.supervisor, self.chain
-        s = chain.last_sample
-        if s is not None:
-            eul = s.euler_rad
-            src = (s.t_s, math.degrees(eul[0]), math.degrees(eul[1]), math.degrees(eul[2]))
-        else:
-            src = (math.nan, math.nan, math.nan, math.nan)
+        src = self._source_fields(chain.last_sample)  # the log's source columns (log.py)
         out = self._out_last
         if out is not None:
             ref = out.q.tolist() + out.qd.tolist() + out.qdd.tolist()
