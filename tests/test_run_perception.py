@@ -11,6 +11,7 @@ aircraft columns against the file's rows."""
 
 import argparse
 import contextlib
+import dataclasses
 import io
 import json
 import math
@@ -23,7 +24,7 @@ from spheresim.model.machine import load_machine
 from spheresim.perception import cue_quality, still_cockpit
 from spheresim.runtime.cli_run import add_replay_parser, add_run_parser
 from spheresim.runtime.log import SOURCE_COLUMNS, read_log
-from spheresim.runtime.log_flight import CUE_QUALITY_KEYS, describe_cue_quality
+from spheresim.runtime.log_flight import CUE_QUALITY_KEYS, cue_quality_of_log, describe_cue_quality
 from spheresim.sources.base import _euler321_to_R
 from spheresim.sources.csv_source import body_rates_from_orientation
 
@@ -223,3 +224,23 @@ def test_run_without_specific_force_or_log_says_so_in_its_text_summary(tmp_path,
           "angular_velocity_still_deg_s": 4.0, "angular_velocity_ratio": 0.25,
           "mean_ratio": 0.25, "samples": 10}
     assert "ratio 0.25), felt-force direction - (the source gives no" in describe_cue_quality(cq)
+
+
+def test_a_log_without_the_source_rate_columns_gets_rates_from_its_attitude(flown):
+    # A log written before the source rates and forces were logged: read as NaN columns.
+    log = flown["log"]
+    old = dataclasses.replace(log, columns=dict(log.columns))
+    for c in ("source_p_rad_s", "source_q_rad_s", "source_r_rad_s", "source_fx_m_s2",
+              "source_fy_m_s2", "source_fz_m_s2"):
+        old.columns[c] = np.full(len(log), np.nan)
+    cq = cue_quality_of_log(old, machine=flown["machine"])
+    assert "derived from the logged attitude" in cq["note"]
+    assert "no specific force" in cq["note"] and cq["sf_direction_error_deg"] is None
+    # the rates from the attitude (centred differences on the source's time stamps, 100 Hz,
+    # a 0.45 rad/s roll: second-order error ~(0.9 rad/s * 0.01 s)^2 / 6, 1e-5 relative) give
+    # the rotation channel of the logged rates
+    want = flown["report"]["cue_quality"]
+    assert cq["angular_velocity_still_deg_s"] == pytest.approx(
+        want["angular_velocity_still_deg_s"], rel=1e-3)
+    assert cq["angular_velocity_error_deg_s"] == pytest.approx(
+        want["angular_velocity_error_deg_s"], rel=1e-3)

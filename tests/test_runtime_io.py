@@ -417,9 +417,15 @@ def test_run_and_replay_commands(tmp_path, capsys):
     assert args.func(args) == 0
     summary = json.loads(capsys.readouterr().out)
     for f in ("angles.png", "states.png", "drive.png", "timing.png", "replay.json",
-              "aircraft_vs_cockpit.png", "tracking.png", "effort.png"):
+              "aircraft_vs_cockpit.png", "tracking.png", "effort.png", "perception.png",
+              "felt_force.png"):
         assert (tmp_path / "plots" / f).stat().st_size > 1000, f
     assert summary["final_state"] == "parked"
+    # the cue-quality metric of the run, the source (attitude only) giving no specific force
+    cq = out["cue_quality"]
+    assert cq["angular_velocity_error_deg_s"] is not None and cq["sf_direction_error_deg"] is None
+    assert summary["cue_quality"]["angular_velocity_still_deg_s"] == \
+        pytest.approx(cq["angular_velocity_still_deg_s"], rel=1e-12)
 
 
 def test_run_prints_the_operators_token_on_the_console(tmp_path, capsys):

@@ -28,6 +28,7 @@ from urllib.parse import urlsplit
 # The registries: the names --controller and --cueing offer.
 from ..control.registry import CONTROLLERS
 from ..cueing import CUEING_MODES
+from .log_flight import CUE_QUALITY_KEYS
 
 __all__ = ["DEFAULT_ESTOP_PORT", "add_replay_parser", "add_run_parser", "build_drive",
            "build_source", "cmd_replay", "cmd_run"]
@@ -260,24 +261,30 @@ def cmd_run(args) -> int:
 
         prepare_file(args.log, flag="--log", force=args.force,
                      companions=[events_path_for(args.log)])
-        log_path, tmp_dir = Path(args.log), None
-    else:
-        # The cue-quality metric is computed from the tick log after the run: without --log
-        # the log goes to a temporary directory, removed afterwards. Not an in-memory buffer:
-        # a live session runs until quit, and the log's writer process bounds the memory.
-        import tempfile
-
-        tmp_dir = tempfile.TemporaryDirectory(prefix="spheresim-run-")
-        log_path = Path(tmp_dir.name) / "run.csv"
     machine = load_machine(args.machine)
     drive = build_drive(args.drive, machine, rate_hz=args.rate_hz,
                         jitter_s=args.drive_jitter_ms * 1e-3, allow_remote=args.allow_remote,
                         bind_host=args.drive_bind)
+    tmp_dir = None
     try:
         source, length = build_source(args.source, aircraft=args.aircraft,
                                       jsbsim_duration_s=args.duration,
                                       allow_remote=args.allow_remote,
                                       allow_from=_allow_from(args.allow_from))
+        if args.log:
+            log_path = Path(args.log)
+        else:
+            # The cue-quality metric is computed from the tick log after the run: without
+            # --log the log goes to a temporary directory, removed afterwards. Not an
+            # in-memory buffer: a live session runs until quit, and the log's writer process
+            # keeps the loop's memory bounded.
+            import tempfile
+
+            try:
+                tmp_dir = tempfile.TemporaryDirectory(prefix="spheresim-run-")
+                log_path = Path(tmp_dir.name) / "run.csv"
+            except OSError as exc:  # no temporary space: fly all the same, without the metric
+                log_path, no_log = None, f"no temporary directory for the tick log ({exc})"
         duration = args.duration if args.duration is not None else length
         loop = RealTimeLoop(source, machine, drive=drive, cueing=args.cueing,
                             controller=args.controller, rate_hz=args.rate_hz,
@@ -295,7 +302,8 @@ def cmd_run(args) -> int:
                                                  spin_s=args.spin_us * 1e-6))
         report = loop.run(duration)
         out = report.to_json()
-        out["cue_quality"] = _cue_quality(log_path, machine)
+        out["cue_quality"] = (_cue_quality(log_path, machine) if log_path is not None else
+                              {**_NO_CUE_QUALITY, "note": f"not computed: {no_log}"})
     finally:
         drive.close()
         if tmp_dir is not None:
@@ -331,18 +339,21 @@ def cmd_run(args) -> int:
     return 0 if out["final_state"] == "parked" else 1
 
 
+#: The cue-quality block of a run without a tick log to compute it from.
+_NO_CUE_QUALITY: dict = {**dict.fromkeys(CUE_QUALITY_KEYS), "samples": 0}
+
+
 def _cue_quality(log_path: Path, machine) -> dict:
     """The cue-quality metric of the run's tick log (:func:`~.log_flight.cue_quality_of_log`);
     a log that cannot be read gives the metric's keys as None and says why in ``note``."""
     from ..errors import SpheresimError
     from .log import read_log
-    from .log_flight import CUE_QUALITY_KEYS, cue_quality_of_log
+    from .log_flight import cue_quality_of_log
 
     try:
         log = read_log(log_path)
     except SpheresimError as exc:  # e.g. the disk was full: the run's report stands
-        return {**dict.fromkeys(CUE_QUALITY_KEYS), "samples": 0,
-                "note": f"not computed: {exc}"[:300]}
+        return {**_NO_CUE_QUALITY, "note": f"not computed: {exc}"[:300]}
     return cue_quality_of_log(log, machine=machine)
 
 

@@ -103,7 +103,11 @@ def flight_of_log(log: LogData, *, machine: Machine | None = None
     w = cols("source_p_rad_s", "source_q_rad_s", "source_r_rad_s")
     note = f"{len(new)} source samples while engaged"
     if not np.all(np.isfinite(w)):
-        w = body_rates_from_orientation(t, R_nb)
+        # On the source's own time stamps, not the tick times at which they were played (the
+        # pacing jitter of a tick or two would be 10-20 % of a 100-Hz interval), unless a
+        # restarted simulator sent its time backwards.
+        ts = log["source_t_s"][new]
+        w = body_rates_from_orientation(ts if np.all(np.diff(ts) > 0) else t, R_nb)
         note += "; body rates derived from the logged attitude (the log has no source rates)"
     f = cols("source_fx_m_s2", "source_fy_m_s2", "source_fz_m_s2")
     if not np.all(np.isfinite(f)):
