@@ -19,11 +19,14 @@ import tempfile
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as hst
 
 from spheresim.model.machine import load_machine
 from spheresim.perception import cue_quality, still_cockpit
 from spheresim.runtime.cli_run import add_replay_parser, add_run_parser
-from spheresim.runtime.log import SOURCE_COLUMNS, read_log
+from spheresim.runtime.live_chain import CheckedSample
+from spheresim.runtime.log import SOURCE_COLUMNS, SourceFields, read_log
 from spheresim.runtime.log_flight import CUE_QUALITY_KEYS, cue_quality_of_log, describe_cue_quality
 from spheresim.sources.base import _euler321_to_R
 from spheresim.sources.csv_source import body_rates_from_orientation
@@ -244,3 +247,30 @@ def test_a_log_without_the_source_rate_columns_gets_rates_from_its_attitude(flow
         want["angular_velocity_still_deg_s"], rel=1e-3)
     assert cq["angular_velocity_error_deg_s"] == pytest.approx(
         want["angular_velocity_error_deg_s"], rel=1e-3)
+
+
+_finite = hst.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
+_vector = hst.lists(_finite, min_size=3, max_size=3)
+
+
+@settings(max_examples=60, deadline=None)
+@given(samples=hst.lists(hst.tuples(_finite, _vector, _vector, hst.one_of(hst.none(), _vector)),
+                         min_size=1, max_size=6))
+def test_a_tick_row_carries_the_played_samples_own_values(samples):
+    """Whatever the sample (any finite values, with or without a specific force), the row's
+    source columns are its own: time, attitude in degrees, body rates, force (NaN without),
+    and a new sample is never shown with the previous one's cached values."""
+    fields = SourceFields()
+    assert all(math.isnan(v) for v in fields(None))
+    for t_s, eul, w, f in samples:
+        s = CheckedSample(t_s=t_s, R_nb=np.eye(3), euler_rad=np.array(eul),
+                          omega_body_rad_s=np.array(w),
+                          specific_force_body_m_s2=None if f is None else np.array(f))
+        for _ in range(2):  # the same sample on the next tick too
+            row = dict(zip(SOURCE_COLUMNS, fields(s)))
+            assert row["source_t_s"] == t_s
+            assert [row[f"source_{a}_deg"] for a in ("roll", "pitch", "heading")] == \
+                pytest.approx([e * 180.0 / math.pi for e in eul], rel=1e-12, abs=1e-300)
+            assert [row[f"source_{a}_rad_s"] for a in "pqr"] == w
+            got_f = [row[f"source_{a}_m_s2"] for a in ("fx", "fy", "fz")]
+            assert got_f == f if f is not None else all(math.isnan(v) for v in got_f)
