@@ -2,8 +2,8 @@
 rates and specific force, ``run`` reports the cue-quality metric of fly (per channel, beside a
 still cockpit's, and their ratio) and ``replay`` draws fly's perception plots.
 
-Two short simulated runs through the command line (``--drive sim``, the real clock, as in
-``test_runtime_io.py``): a 4-s flight with body rates and specific force, flown with the attitude
+Two short simulated runs through the command line (``--drive sim``, on the fake clock: see
+``_run``): a 4-s flight with body rates and specific force, flown with the attitude
 cueing (``--json``, ``--log``), and a 0.6-s one without specific force (text summary, no log).
 The metric is checked against a recomputation from the log's columns by a second derivation of
 the head motions, the still cockpit's figure against the input file alone, and the logged
@@ -24,7 +24,9 @@ from hypothesis import strategies as hst
 
 from spheresim.model.machine import load_machine
 from spheresim.perception import cue_quality, still_cockpit
+from spheresim.runtime import clock
 from spheresim.runtime.cli_run import add_replay_parser, add_run_parser
+from spheresim.runtime.clock import FakeClock
 from spheresim.runtime.live_chain import CheckedSample
 from spheresim.runtime.log import SOURCE_COLUMNS, SourceFields, read_log
 from spheresim.runtime.log_flight import CUE_QUALITY_KEYS, cue_quality_of_log, describe_cue_quality
@@ -64,10 +66,17 @@ def _write_csv(path, t, eul_deg, w, f):
 
 
 def _run(argv):
-    """Run the ``spheresim`` command ``argv`` in this process; (exit status, stdout)."""
+    """Run the ``spheresim`` command ``argv`` in this process; (exit status, stdout).
+
+    ``run`` ticks on the fake clock instead of the monotonic one: the same loop, drive and
+    log, tick by tick, deterministic and without busy-waiting. On the real clock a loaded
+    shared machine misses deadlines by the thousand and the run may fault on its tracking
+    check (seen at load 8 on 2 cores), which is no test of the metric; the real-clock command
+    is exercised in ``test_runtime_io.py::test_run_and_replay_commands``."""
     args = _parser().parse_args(argv)
     buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
+    with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stdout(buf):
+        mp.setattr(clock, "MonotonicClock", lambda period_s, spin_s=None: FakeClock(period_s))
         status = args.func(args)
     return status, buf.getvalue()
 
@@ -79,7 +88,7 @@ def flown(tmp_path_factory):
     _write_csv(d / "flight.csv", t, eul, w, f)
     status, out = _run(["run", "--source", f"csv:{d / 'flight.csv'}", "--log", str(d / "run.csv"),
                         "--json", "--no-estop-port", "--controller", "lqr", "--cueing",
-                        "attitude", "--rate-hz", "500"])
+                        "attitude", "--rate-hz", "500", "--front-worker", "off"])
     assert status == 0, out
     return {"dir": d, "report": json.loads(out), "log": read_log(d / "run.csv"),
             "t": t, "w": w, "f": f, "machine": load_machine("as-built")}
@@ -121,6 +130,25 @@ def test_run_reports_the_cue_quality_per_channel_with_its_meaning(flown):
     # measured; the soft start over half of the flight keeps it from 0).
     assert cq["sf_direction_ratio"] < 0.5
     assert "log" in rep  # --log was given: the log is named
+
+
+def test_the_logged_specific_force_is_what_attitude_cueing_reproduces(flown):
+    """A frame check through physics, not through the code's own map: while live, attitude
+    cueing turns the cockpit so that gravity's reaction in it, ``R_BI^T (0, -1, 0)``, is the
+    aircraft's, which for this flight is the logged specific force under the body-to-cockpit
+    map. The cockpit trails by the live chain's latency (a 10-ms interval, the 5-ms margin,
+    the tracking): at 0.45 rad/s at most ~0.05 s, 1.3 deg. A wrong axis map would be tens of
+    degrees off."""
+    log = flown["log"]
+    live = np.flatnonzero(log.mode == "live")
+    assert len(live) > 500  # the 2 s after the soft start, at 500 Hz
+    q = np.c_[log["theta_rad"], log["psi_rad"], log["phi_rad"]][live]
+    R = np.stack([_rot(a, q[:, a])[0] for a in range(3)])
+    R_BI = R[0] @ R[1] @ R[2]
+    up = -R_BI[:, 1, :]
+    f = np.c_[log["source_fy_m_s2"], log["source_fz_m_s2"], log["source_fx_m_s2"]][live]
+    cos = np.sum(up * f, axis=1) / np.linalg.norm(f, axis=1)
+    assert np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max() < 1.5
 
 
 def test_the_log_records_the_aircrafts_body_rates_and_specific_force(flown):
@@ -216,7 +244,7 @@ def test_run_without_specific_force_or_log_says_so_in_its_text_summary(tmp_path,
     tmp.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(tmp))  # where the temporary log goes
     status, out = _run(["run", "--source", f"csv:{tmp_path / 'flight.csv'}", "--no-estop-port",
-                        "--controller", "lqr", "--rate-hz", "500"])
+                        "--controller", "lqr", "--rate-hz", "500", "--front-worker", "off"])
     assert status == 0
     line = next(x for x in out.splitlines() if x.startswith("perceived error vs a still"))
     assert "rotation" in line and "deg/s (ratio" in line

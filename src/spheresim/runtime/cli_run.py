@@ -347,11 +347,10 @@ def _cue_quality(log_path: Path, machine) -> dict:
     """The cue-quality metric of the run's tick log (:func:`~.log_flight.cue_quality_of_log`);
     a log that cannot be read gives the metric's keys as None and says why in ``note``."""
     from ..errors import SpheresimError
-    from .log import read_log
-    from .log_flight import cue_quality_of_log
+    from .log_flight import cue_quality_of_log, read_engaged_samples
 
     try:
-        log = read_log(log_path)
+        log = read_engaged_samples(log_path)  # one pass, bounded memory (a long session)
     except SpheresimError as exc:  # e.g. the disk was full: the run's report stands
         return {**_NO_CUE_QUALITY, "note": f"not computed: {exc}"[:300]}
     return cue_quality_of_log(log, machine=machine)

@@ -31,6 +31,7 @@ The cockpit
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -41,7 +42,8 @@ if TYPE_CHECKING:
     from ..model.machine import Machine
     from ..pipeline.flight_result import FlyResult
 
-__all__ = ["CUE_QUALITY_KEYS", "cue_quality_of_log", "describe_cue_quality", "flight_of_log"]
+__all__ = ["CUE_QUALITY_KEYS", "cue_quality_of_log", "describe_cue_quality", "flight_of_log",
+           "read_engaged_samples"]
 
 #: The keys of the metric (``perception.CueQuality``), as in fly's summary.
 CUE_QUALITY_KEYS = ("angular_velocity_error_deg_s", "angular_velocity_still_deg_s",
@@ -51,6 +53,85 @@ CUE_QUALITY_KEYS = ("angular_velocity_error_deg_s", "angular_velocity_still_deg_
 #: Fewest samples the metric is computed on (the vestibular filters and the angular
 #: acceleration by central differences need a few).
 _MIN_SAMPLES = 3
+
+
+def read_engaged_samples(path: str | Path) -> LogData:
+    """The rows of a tick log the metric uses (module docstring), and its events.
+
+    ``spheresim run`` reads its log with this after the run instead of
+    :func:`~spheresim.runtime.log.read_log`: one pass over the file that keeps only the rows
+    that played a new source sample while engaged (a few per cent of the ticks: the source's
+    rate over the loop's), so an hours-long session at 1 kHz is read in bounded memory
+    (``read_log`` holds every row as text first). Torn or short rows are skipped, as there.
+
+    Raises
+    ------
+    InputError
+        The file cannot be read or is not a tick log (no ``t_s``, ``state``, ``mode``,
+        ``source_t_s`` columns); the message names the file.
+    """
+    import csv
+    import json
+
+    from ..errors import InputError
+    from .log import COLUMNS, events_path_for
+
+    path = Path(path)
+    kept: list[list[str]] = []
+    skipped = 0
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            reader = csv.reader(fh)
+            header = [h.strip() for h in next(reader, None) or []]
+            need = [c for c in ("t_s", "state", "mode", "source_t_s") if c not in header]
+            if need:
+                raise InputError(f"{path}: not a tick log of spheresim run --log: no column(s) "
+                                 f"{', '.join(need)}")
+            n = len(header)
+            k_state, k_src = header.index("state"), header.index("source_t_s")
+            prev = math.nan
+            for row in reader:
+                if len(row) != n:
+                    skipped += 1
+                    continue
+                try:
+                    st = float(row[k_src]) if row[k_src] else math.nan
+                except ValueError:
+                    skipped += 1
+                    continue
+                if row[k_state] == "engaged" and math.isfinite(st) and st != prev:
+                    kept.append(row)
+                prev = st
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise InputError(f"{path}: cannot read the run log ({exc})") from None
+    cols: dict[str, np.ndarray] = {}
+    for k, name in enumerate(header):
+        if name in ("state", "mode"):
+            continue
+        vals = []
+        for r in kept:
+            try:
+                vals.append(float(r[k]) if r[k] != "" else math.nan)
+            except ValueError:
+                vals.append(math.nan)
+        cols[name] = np.array(vals, dtype=float)
+    missing = [c for c in COLUMNS if c not in header]
+    for name in missing:
+        if name not in ("state", "mode"):
+            cols[name] = np.full(len(kept), math.nan)
+    events: list[dict] = []
+    ep = events_path_for(path)
+    if ep.exists():
+        with open(ep, encoding="utf-8", errors="replace") as eh:
+            for line in eh:
+                try:
+                    events.append(json.loads(line))
+                except json.JSONDecodeError:
+                    continue
+    return LogData(columns=cols,
+                   state=np.array([r[header.index("state")] for r in kept], dtype=object),
+                   mode=np.array([r[header.index("mode")] for r in kept], dtype=object),
+                   events=events, missing_columns=missing, skipped_rows=skipped)
 
 
 def _engaged_sample_rows(log: LogData) -> np.ndarray:
