@@ -302,3 +302,18 @@ def test_a_tick_row_carries_the_played_samples_own_values(samples):
             assert [row[f"source_{a}_rad_s"] for a in "pqr"] == w
             got_f = [row[f"source_{a}_m_s2"] for a in ("fx", "fy", "fz")]
             assert got_f == f if f is not None else all(math.isnan(v) for v in got_f)
+
+
+def test_a_run_without_engaged_samples_reports_why_and_no_numbers(flown, tmp_path):
+    from spheresim.runtime.cli_run import _cue_quality
+
+    log = flown["log"]
+    never = dataclasses.replace(log, state=np.full(len(log), "parking", dtype=object))
+    cq = cue_quality_of_log(never, machine=flown["machine"])
+    assert all(cq[k] is None for k in CUE_QUALITY_KEYS) and cq["samples"] == 0
+    assert cq["note"] == "not computed: fewer than 3 source samples while engaged (0)"
+    assert describe_cue_quality(cq).endswith(cq["note"])
+    # a log that is not there (the disk was full, ...): the report keeps a reason, no traceback
+    cq = _cue_quality(tmp_path / "nothing.csv", flown["machine"])
+    assert all(cq[k] is None for k in CUE_QUALITY_KEYS)
+    assert cq["note"].startswith("not computed: ") and "nothing.csv" in cq["note"]

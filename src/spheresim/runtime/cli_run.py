@@ -351,9 +351,11 @@ def _cue_quality(log_path: Path, machine) -> dict:
 
     try:
         log = read_engaged_samples(log_path)  # one pass, bounded memory (a long session)
+        return cue_quality_of_log(log, machine=machine)
     except SpheresimError as exc:  # e.g. the disk was full: the run's report stands
         return {**_NO_CUE_QUALITY, "note": f"not computed: {exc}"[:300]}
-    return cue_quality_of_log(log, machine=machine)
+    except Exception as exc:  # a bug here must not cost the operator the run's report
+        return {**_NO_CUE_QUALITY, "note": f"not computed: internal error {exc!r}"[:300]}
 
 
 def cmd_replay(args) -> int:
