@@ -28,6 +28,7 @@ from urllib.parse import urlsplit
 # The registries: the names --controller and --cueing offer.
 from ..control.registry import CONTROLLERS
 from ..cueing import CUEING_MODES
+from .log_flight import CUE_QUALITY_KEYS
 
 __all__ = ["DEFAULT_ESTOP_PORT", "add_replay_parser", "add_run_parser", "build_drive",
            "build_source", "cmd_replay", "cmd_run"]
@@ -60,6 +61,15 @@ RUN_REPORT_MEANING: dict[str, str] = {
     "live": "live chain: epochs (resynchronisations), hold_steps (segments held for a late "
             "sample), gate_resyncs",
     "log": "the tick log and event log written",
+    "cue_quality": "perceived-motion error of the simulator's pilot against the aircraft's "
+                   "(spheresim.perception, the metric of fly's summary), over the source "
+                   "samples played while engaged: angular_velocity_error_deg_s and "
+                   "angular_velocity_still_deg_s (rms, deg/s: the simulator's, and a cockpit "
+                   "that never moves), sf_direction_error_deg and sf_direction_still_deg "
+                   "(weighted rms of the felt-force direction error, deg; null when the source "
+                   "gives no specific force), their ratios angular_velocity_ratio, "
+                   "sf_direction_ratio and mean_ratio (no unit; 0 perfect, 1 no better than "
+                   "not moving), samples (count), note (the rows used, or why it is null)",
 }
 
 
@@ -255,16 +265,31 @@ def cmd_run(args) -> int:
     drive = build_drive(args.drive, machine, rate_hz=args.rate_hz,
                         jitter_s=args.drive_jitter_ms * 1e-3, allow_remote=args.allow_remote,
                         bind_host=args.drive_bind)
+    tmp_dir = None
     try:
         source, length = build_source(args.source, aircraft=args.aircraft,
                                       jsbsim_duration_s=args.duration,
                                       allow_remote=args.allow_remote,
                                       allow_from=_allow_from(args.allow_from))
+        if args.log:
+            log_path = Path(args.log)
+        else:
+            # The cue-quality metric is computed from the tick log after the run: without
+            # --log the log goes to a temporary directory, removed afterwards. Not an
+            # in-memory buffer: a live session runs until quit, and the log's writer process
+            # keeps the loop's memory bounded.
+            import tempfile
+
+            try:
+                tmp_dir = tempfile.TemporaryDirectory(prefix="spheresim-run-")
+                log_path = Path(tmp_dir.name) / "run.csv"
+            except OSError as exc:  # no temporary space: fly all the same, without the metric
+                log_path, no_log = None, f"no temporary directory for the tick log ({exc})"
         duration = args.duration if args.duration is not None else length
         loop = RealTimeLoop(source, machine, drive=drive, cueing=args.cueing,
                             controller=args.controller, rate_hz=args.rate_hz,
                             watchdog_s=args.watchdog_s, park_after_s=args.park_after_s,
-                            log_path=args.log, machine_spec=args.machine,
+                            log_path=log_path, machine_spec=args.machine,
                             cueing_params=args.cueing_config,
                             command_port=None if args.no_estop_port else args.estop_port,
                             command_token=args.command_token,
@@ -276,9 +301,15 @@ def cmd_run(args) -> int:
                             clock=MonotonicClock(1.0 / args.rate_hz,
                                                  spin_s=args.spin_us * 1e-6))
         report = loop.run(duration)
+        out = report.to_json()
+        out["cue_quality"] = (_cue_quality(log_path, machine) if log_path is not None else
+                              {**_NO_CUE_QUALITY, "note": f"not computed: {no_log}"})
     finally:
         drive.close()
-    out = report.to_json()
+        if tmp_dir is not None:
+            tmp_dir.cleanup()
+    if tmp_dir is not None:
+        out.pop("log", None)  # a temporary log is not one the user has
     if args.json:
         # Self-describing, as fly's summary: what each top-level key means, with its unit.
         out["meaning"] = {k: v for k, v in RUN_REPORT_MEANING.items() if k in out}
@@ -302,7 +333,29 @@ def cmd_run(args) -> int:
               f"{out['tick_us']['max']:.0f} µs; packets {pk['received']} received, "
               f"{pk['accepted']} accepted, rejected {pk['rejected'] or 'none'}"
               + (f"; log {args.log}" if args.log else ""))
+        from .log_flight import describe_cue_quality
+
+        print(describe_cue_quality(out["cue_quality"]))
     return 0 if out["final_state"] == "parked" else 1
+
+
+#: The cue-quality block of a run without a tick log to compute it from.
+_NO_CUE_QUALITY: dict = {**dict.fromkeys(CUE_QUALITY_KEYS), "samples": 0}
+
+
+def _cue_quality(log_path: Path, machine) -> dict:
+    """The cue-quality metric of the run's tick log (:func:`~.log_flight.cue_quality_of_log`);
+    a log that cannot be read gives the metric's keys as None and says why in ``note``."""
+    from ..errors import SpheresimError
+    from .log_flight import cue_quality_of_log, read_engaged_samples
+
+    try:
+        log = read_engaged_samples(log_path)  # one pass, bounded memory (a long session)
+        return cue_quality_of_log(log, machine=machine)
+    except SpheresimError as exc:  # e.g. the disk was full: the run's report stands
+        return {**_NO_CUE_QUALITY, "note": f"not computed: {exc}"[:300]}
+    except Exception as exc:  # a bug here must not cost the operator the run's report
+        return {**_NO_CUE_QUALITY, "note": f"not computed: internal error {exc!r}"[:300]}
 
 
 def cmd_replay(args) -> int:
