@@ -227,3 +227,32 @@ def test_bounded_joint_rates_equal_scipy_bvls(q, omega, prev, rate, acc):
     assert cost(qd) <= cost(np.clip(ref, lo, hi)) + 1e-10 * (1.0 + cost(ref))
     free = np.linalg.lstsq(A, b, rcond=None)[0]
     assert limited == (not (np.all(free >= lo) and np.all(free <= hi)))
+
+
+def test_tuning_scores_a_flat_spin_as_reproduced():
+    """The tuning's score (the cue targets through the metric): a 1-g flat spin about the seat
+    axis is rotation about the felt vertical, reproduced 1:1 (ratio ~0, both channels); a grid
+    point equal to the defaults scores as the default block does."""
+    from types import SimpleNamespace
+
+    from spheresim.bench.cue_tuning import cue_target_quality, tune
+
+    # (level first: both pilots start adapted to their first sample)
+    spin = flight([(0.0, 0.0, 0.0)] * 100 + [(0.0, 0.0, math.radians(60.0))] * 300 +
+                  [(0.0, 0.0, 0.0)] * 300, [(0.0, 0.0, -G)] * 700)
+
+    class Trace(SimpleNamespace):
+        def __iter__(self):
+            return iter(spin)
+
+    trace = Trace(t_s=np.array([s.t_s for s in spin]),
+                  omega_body_rad_s=np.array([s.omega_body_rad_s for s in spin]),
+                  specific_force_body_m_s2=np.array([s.specific_force_body_m_s2 for s in spin]))
+    m = load_machine("as-built")
+    q = cue_target_quality(trace, m, PerceptualCueing())  # unlimited: the rate steps at once
+    assert q.angular_velocity_still_deg_s > 10.0
+    assert q.angular_velocity_ratio < 0.05 and q.sf_direction_error_deg == pytest.approx(0, abs=0.5)
+    q = cue_target_quality(trace, m, PerceptualCueing(limits=AxisLimits.from_machine(m)))
+    rows = tune("perceptual", {"onset_scale": [PerceptualParams().onset_scale]},
+                {"spin": trace}, m)
+    assert rows[0]["ratios"]["spin"][2] == pytest.approx(q.mean_ratio, rel=1e-9)

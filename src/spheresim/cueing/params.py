@@ -103,10 +103,10 @@ class PerceptualParams:
         Gravity for the specific force of a sample that has none, m/s².
     """
 
-    onset_scale: float = 1.0
-    onset_cutoff_rad_s: float = 0.05
-    tilt_gain_rad_s: float = 0.5
-    tilt_rate_limit_deg_s: float = 30.0
+    onset_scale: float = 0.3
+    onset_cutoff_rad_s: float = 0.7
+    tilt_gain_rad_s: float = 2.0
+    tilt_rate_limit_deg_s: float = 3.0
     sf_weight_full_g: float = 0.5
     sf_lowpass_cutoff_rad_s: float = 2.0
     gravity_m_s2: float = 9.80665
