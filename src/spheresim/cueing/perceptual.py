@@ -80,10 +80,8 @@ from .attitude import (
     _check_dt,
     _heading_of,
     _readonly,
-    _sf_direction_or_none,
     _unit,
     aircraft_orientation_BI,
-    felt_gravity_direction_I,
 )
 from .params import CueingParams, PerceptualParams
 from .washout import _minimal_rotation
@@ -469,20 +467,26 @@ class PerceptualCueing:
         if not self._reset:
             return self.reset(sample)
         w_a = P @ np.asarray(sample.omega_body_rad_s, dtype=float)
-        limited = perceptual_step(self._par, self._x, self._sf_I(sample), w_a, dt, self._R,
-                                  self._omega)
-        return self._target(sample, limited=bool(limited))
+        f_I = self._sf_I(sample)
+        limited = perceptual_step(self._par, self._x, f_I, w_a, dt, self._R, self._omega)
+        return self._target(sample, limited=bool(limited), f_I=f_I)
 
-    def _target(self, sample: Any, *, limited: bool) -> CueTarget:
+    def _target(self, sample: Any, *, limited: bool, f_I: np.ndarray | None = None
+                ) -> CueTarget:
         R_T = self._R.copy()
         omega = self._omega.copy()
+        sf_dir = None  # the aircraft's force direction, from the force already validated
+        if getattr(sample, "specific_force_body_m_s2", None) is not None:
+            f = self._sf_I(sample) if f_I is None else f_I
+            n = math.sqrt(float(f @ f))
+            sf_dir = _readonly(f / n if n >= 1e-9 else np.full(3, np.nan))
         return CueTarget(
             t_s=float(sample.t_s),
             R_BI=_readonly(R_T),
             omega_I_rad_s=_readonly(omega),
             yaw_washout_rad=0.0,
-            felt_gravity_I=_readonly(felt_gravity_direction_I(R_T)),
-            aircraft_sf_direction_I=_sf_direction_or_none(sample),
+            felt_gravity_I=_readonly(-R_T[1, :]),  # felt_gravity_direction_I(R_T)
+            aircraft_sf_direction_I=sf_dir,
             tilt_rate_limited=bool(limited),
             mode=self.mode,
         )
