@@ -1,6 +1,6 @@
 """Motion cueing: from the aircraft's motion to a target orientation of the cockpit.
 
-Three modes, each a small stateful block with ``reset(sample)`` and ``step(sample, dt) ->
+Four modes, each a small stateful block with ``reset(sample)`` and ``step(sample, dt) ->
 CueTarget`` (the same in batch, in a paced real-time loop and in tests):
 
 - :class:`PerceptualCueing` (``--cueing perceptual``, the default for flight training): the
@@ -9,6 +9,9 @@ CueTarget`` (the same in batch, in a paced real-time loop and in tests):
 - :class:`AttitudeCueing` (``--cueing attitude``): pitch and roll relative to gravity one to
   one, heading as a washed-out transient (:mod:`spheresim.cueing.attitude`): a demonstrator of
   attitude (disorientation training, shows), not a force cue.
+- :class:`MpcCueing` (``--cueing mpc``): model-predictive, a QP (OSQP) per sample minimises
+  the perceived-motion error over a horizon within the machine's limits
+  (:mod:`spheresim.cueing.mpc`).
 - :class:`SpecificForceCueing` (the specific-force mode): tilt coordination of the felt
   gravity with the low-passed specific force plus high-passed onset rotations
   (:mod:`spheresim.cueing.washout`); needs the aircraft's specific force.
@@ -24,9 +27,11 @@ from .attitude import (
     aircraft_specific_force_direction_I,
     felt_gravity_direction_I,
 )
+from .mpc import MpcCueing
 from .params import (
     AttitudeParams,
     CueingParams,
+    MpcParams,
     PerceptualParams,
     SpecificForceParams,
     load_cueing_params,
@@ -35,7 +40,7 @@ from .perceptual import PerceptualCueing
 from .washout import SpecificForceCueing
 
 #: The cueing modes (``--cueing``); the first is the default.
-CUEING_MODES: tuple[str, ...] = ("perceptual", "attitude", "specific-force")
+CUEING_MODES: tuple[str, ...] = ("perceptual", "attitude", "specific-force", "mpc")
 #: The default cueing mode (flight training).
 DEFAULT_CUEING: str = CUEING_MODES[0]
 
@@ -45,8 +50,8 @@ def make_cueing(mode: str, params_path=None, *, limits=None):
     ``params_path`` (a TOML file, or a :class:`CueingParams`; None: the defaults).
 
     ``limits`` (:class:`~spheresim.control.shaping.AxisLimits` of the machine) is used by the
-    perceptual mode to keep the cockpit's motion within the rings' rate and acceleration limits;
-    without it that mode leaves the limits to the reference shaper.
+    perceptual and mpc modes to keep the cockpit's motion within the rings' rate and
+    acceleration limits; without them those modes leave the limits to the reference shaper.
     """
     from ..errors import InputError
 
@@ -58,6 +63,8 @@ def make_cueing(mode: str, params_path=None, *, limits=None):
         return AttitudeCueing(params)
     if mode == "specific-force":
         return SpecificForceCueing(params)
+    if mode == "mpc":
+        return MpcCueing(params, limits=limits)
     raise InputError(f"cueing {mode!r} is unknown; expected one of {', '.join(CUEING_MODES)}")
 
 
@@ -68,6 +75,8 @@ __all__ = [
     "AttitudeParams",
     "CueTarget",
     "CueingParams",
+    "MpcCueing",
+    "MpcParams",
     "PerceptualCueing",
     "PerceptualParams",
     "SpecificForceCueing",

@@ -16,8 +16,8 @@ from typing import Any
 
 from ..errors import InputError
 
-__all__ = ["AttitudeParams", "CueingParams", "PerceptualParams", "SpecificForceParams",
-           "load_cueing_params"]
+__all__ = ["AttitudeParams", "CueingParams", "MpcParams", "PerceptualParams",
+           "SpecificForceParams", "load_cueing_params"]
 
 
 @dataclass(frozen=True)
@@ -113,12 +113,47 @@ class PerceptualParams:
 
 
 @dataclass(frozen=True)
+class MpcParams:
+    """Model-predictive mode (see ``defaults.toml`` and :mod:`spheresim.cueing.mpc`).
+
+    Attributes
+    ----------
+    horizon_steps : int
+        Steps of the prediction horizon, -.
+    step_s : float
+        Length of one horizon step, s.
+    rotation_error_scale_deg_s : float
+        Perceived rotation error (deg/s) that costs as much as ``sf_direction_error_scale_deg``.
+    sf_direction_error_scale_deg : float
+        Felt-force direction error (deg, at 1 g or more) of unit cost.
+    joint_accel_scale_rad_s2 : float
+        Joint acceleration (rad/s²) of unit cost (smoothness).
+    sf_lowpass_cutoff_rad_s : float
+        Cut-off of the order-1 low-pass of the aircraft's specific force, rad/s.
+    gravity_m_s2 : float
+        Gravity, m/s² (weight of the force; the specific force of a sample that has none).
+    solver_max_iter : int
+        Largest number of OSQP iterations per sample, -.
+    """
+
+    horizon_steps: int = 20
+    step_s: float = 0.05
+    rotation_error_scale_deg_s: float = 3.0
+    sf_direction_error_scale_deg: float = 3.0
+    joint_accel_scale_rad_s2: float = 20.0
+    sf_lowpass_cutoff_rad_s: float = 2.0
+    gravity_m_s2: float = 9.80665
+    solver_max_iter: int = 100
+
+
+@dataclass(frozen=True)
 class CueingParams:
     """All motion-cueing parameters: one table per mode."""
 
     attitude: AttitudeParams = AttitudeParams()
     specific_force: SpecificForceParams = SpecificForceParams()
     perceptual: PerceptualParams = PerceptualParams()
+    mpc: MpcParams = MpcParams()
 
 
 # key -> (kind, constraint, what to say when it is violated)
@@ -149,9 +184,21 @@ _RULES: dict[str, dict[str, tuple[str, str]]] = {
         "sf_lowpass_cutoff_rad_s": ("positive", "a positive number (rad/s)"),
         "gravity_m_s2": ("positive", "a positive number (m/s^2)"),
     },
+    "mpc": {
+        "horizon_steps": ("count", "an integer from 1 to 200"),
+        "step_s": ("positive", "a positive number (s)"),
+        "rotation_error_scale_deg_s": ("positive", "a positive number (deg/s)"),
+        "sf_direction_error_scale_deg": ("positive", "a positive number (deg)"),
+        "joint_accel_scale_rad_s2": ("positive", "a positive number (rad/s^2)"),
+        "sf_lowpass_cutoff_rad_s": ("positive", "a positive number (rad/s)"),
+        "gravity_m_s2": ("positive", "a positive number (m/s^2)"),
+        "solver_max_iter": ("iterations", "an integer from 1 to 100000"),
+    },
 }
 _CLASSES = {"attitude": AttitudeParams, "specific_force": SpecificForceParams,
-            "perceptual": PerceptualParams}
+            "perceptual": PerceptualParams, "mpc": MpcParams}
+#: Ranges of the integer kinds (a horizon beyond 200 steps could not be solved in real time).
+_INT_RANGES = {"count": (1, 200), "iterations": (1, 100_000)}
 
 # The rules and the dataclasses must name the same keys (and tests check that the dataclass
 # defaults equal defaults.toml, so that CueingParams() in code means the shipped file).
@@ -174,6 +221,11 @@ def _check(section: str, key: str, value: Any, where: str) -> float | int:
         raise InputError(f"{where}: key '{full}' = {value!r}; expected {expected}")
     if kind == "order":
         if value not in (1, 2):
+            raise InputError(f"{where}: key '{full}' = {value!r}; expected {expected}")
+        return int(value)
+    if kind in _INT_RANGES:
+        lo, hi = _INT_RANGES[kind]
+        if not isinstance(value, int) or not lo <= value <= hi:
             raise InputError(f"{where}: key '{full}' = {value!r}; expected {expected}")
         return int(value)
     x = float(value)

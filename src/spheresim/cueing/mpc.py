@@ -1,0 +1,486 @@
+"""Model-predictive motion cueing: each sample, a QP chooses the rings' accelerations over a
+horizon that minimise what the pilot would perceive wrongly, within the machine's limits.
+
+Prediction (causal)
+    The aircraft's body rates ``omega_a`` and (low-passed, order 1) specific force ``f_a`` are
+    held at the current sample's over the horizon, in body (= cockpit) axes: a steady manoeuvre
+    (a turn, a loop's pull, a roll) continues as it is. The horizon is ``horizon_steps`` steps
+    of ``step_s``. The decision variables are the joint accelerations ``a_k`` (rad/s², held over
+    each step, ``3 N`` of them); the joint rates and angles follow exactly from the block's own
+    state ``(q, qd)``.
+
+Cost, per step ``k`` of the horizon (each term ``(error / scale)^2``, scales in ``[mpc]``)
+    - perceived angular velocity: the semicircular-canal model of
+      :mod:`spheresim.perception.vestibular` (Telban and Cardullo), discretised with a
+      zero-order hold at ``step_s``, run on the difference ``omega_c - omega_a`` of the
+      cockpit's and the aircraft's angular velocity (cockpit axes; the model is linear, so this
+      is the difference of the two pilots' perceived rates). Its state is the block's own,
+      advanced each sample with the rates actually given, so the prediction starts from what the
+      pilot has felt so far (the canals' washout: a sustained rate the pilot no longer feels
+      costs little to withhold). The dead zone of the metric (the thresholds) is not modelled:
+      a QP's cost is quadratic;
+    - felt-force direction: the cockpit's felt gravity ``u_s = -R_BI^T e_y``, linearised about
+      the predicted orientation (``u_s ~ u_nom + u_nom x (S_I(q_nom) dq)``), against the
+      aircraft's specific-force direction, weighted by ``min(1, |f_a| / g)`` as the metric does
+      (near 0 g the direction hardly matters). Rotation about the felt vertical does not change
+      ``u_s``, so it is free here and the canal term makes it the aircraft's, 1:1 and without
+      end. The otolith filter is not modelled (optional in the issue): the aircraft's force is
+      held constant over the horizon, so its lead would add nothing to the prediction;
+    - joint accelerations (``joint_accel_scale_rad_s2``): smoothness, and a unique solution at
+      the gimbal lock.
+
+Linearisation and limits
+    The cockpit angular velocity is ``omega = S_I(q) qd`` (the inner ring's velocity Jacobian,
+    :func:`spheresim.model.kinematics.velocity_jacobians`), linearised about the nominal
+    trajectory: the previous sample's solution, shifted by the sample interval, rolled out from
+    the current state (a real-time iteration of sequential quadratic programming, one QP per
+    sample). The constraints are the machine's limits (``limits``, an
+    :class:`~spheresim.control.shaping.AxisLimits`): ``|a_k| <= accel`` and
+    ``|qd_k| <= rate`` at every step, in joint space, so the lock is handled as in the perceptual
+    mode (a direction the rings cannot give near ``cos psi = 0`` is given up as a whole, in
+    cockpit axes). The first acceleration is applied over the sample interval and the joint
+    rates are clipped to the same limits afterwards (whatever the solver returned: a person sits
+    in the machine), the joint angles integrated exactly for the constant acceleration.
+
+Solver
+    OSQP (``osqp``): the problem's sparsity pattern (a dense upper-triangular Hessian, a constant
+    constraint matrix) is fixed at construction; each sample updates the Hessian's values, the
+    linear term and the bounds in place and warm-starts from the shifted previous solution; the
+    iterations are bounded (``solver_max_iter``). A solve that ends without a finite solution
+    falls back to the nominal accelerations (clipped to the limits) and is counted in
+    :attr:`MpcCueing.fallbacks`. The wall time of each step (building and solving) is kept in
+    :attr:`MpcCueing.solve_times_s` (the last 65536 steps).
+
+Hazards: as the perceptual mode's: the rotation about the vertical is unbounded by design; rates
+and accelerations are bounded here by the machine's limits (and again by the shaper and the
+supervisor). Without ``limits`` (a caller that has no machine) the QP is unconstrained and only
+the downstream shaper limits the motion.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numba as nb
+import numpy as np
+import osqp
+from scipy import sparse
+from scipy.signal import cont2discrete
+
+from ..errors import InputError
+from ..model.inverse_kinematics import joint_angles
+from ..model.kinematics import orientation, rot_y, velocity_jacobians
+from ..perception.vestibular import canal_model
+from .attitude import (
+    CueTarget,
+    P,
+    _angle,
+    _check_dt,
+    _heading_of,
+    _readonly,
+    _sf_direction_or_none,
+    _unit,
+    aircraft_orientation_BI,
+    felt_gravity_direction_I,
+)
+from .params import CueingParams, MpcParams
+from .washout import _minimal_rotation
+
+__all__ = ["MpcCueing", "felt_gravity_directions"]
+
+#: Steps whose solve time is kept (a ring buffer: a long live flight allocates nothing more).
+_TIMES_KEPT = 65536
+_GOOD = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
+         osqp.SolverStatus.OSQP_MAX_ITER_REACHED, osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED}
+
+
+def felt_gravity_directions(q: np.ndarray) -> np.ndarray:
+    """Felt-gravity direction ``-R_BI(q)^T e_y`` (cockpit axes) of joint angles ``q`` (rad),
+    shape (..., 3) -> (..., 3): the second row of ``Rx(theta) Ry(psi) Rz(phi)``, negated, in
+    closed form (``orientation`` takes one configuration at a time)."""
+    q = np.asarray(q, dtype=float)
+    st, ct = np.sin(q[..., 0]), np.cos(q[..., 0])
+    sp, cp = np.sin(q[..., 1]), np.cos(q[..., 1])
+    sf, cf = np.sin(q[..., 2]), np.cos(q[..., 2])
+    return -np.stack([st * sp * cf + ct * sf, ct * cf - st * sp * sf, -st * cp], axis=-1)
+
+
+def _jacobian_rate_derivative(q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    """``d(S_I(q) qd) / dq`` at ``qd`` held, shape (N, 3, 3) for ``q``, ``qd`` (N, 3).
+
+    ``S_I qd = (cphi cpsi qd0 + sphi qd1, -sphi cpsi qd0 + cphi qd1, spsi qd0 + qd2)``: no theta
+    dependence; the psi and phi columns by hand.
+    """
+    sp, cp = np.sin(q[:, 1]), np.cos(q[:, 1])
+    sf, cf = np.sin(q[:, 2]), np.cos(q[:, 2])
+    v0, v1 = qd[:, 0], qd[:, 1]
+    T = np.zeros((len(q), 3, 3))
+    T[:, 0, 1], T[:, 1, 1], T[:, 2, 1] = -cf * sp * v0, sf * sp * v0, cp * v0
+    T[:, 0, 2], T[:, 1, 2] = -sf * cp * v0 + cf * v1, -cf * cp * v0 - sf * v1
+    return T
+
+
+def _skew(u: np.ndarray) -> np.ndarray:
+    """Cross-product matrices of vectors ``u`` (N, 3) -> (N, 3, 3)."""
+    K = np.zeros((len(u), 3, 3))
+    K[:, 0, 1], K[:, 0, 2] = -u[:, 2], u[:, 1]
+    K[:, 1, 0], K[:, 1, 2] = u[:, 2], -u[:, 0]
+    K[:, 2, 0], K[:, 2, 1] = -u[:, 1], u[:, 0]
+    return K
+
+
+@nb.njit(cache=True)
+def _qp_terms(q, qd, a_nom, w_a, u_a, inv_w2, inv_f2, inv_a2, xe, obs, Hc, L, M, steps_h):
+    """The QP's Hessian ``H`` (n, n) and linear term ``g`` (n,) in the accelerations ``a``
+    ((N, 3) flattened, rad/s^2), linearised about the nominal ``a_nom`` (module docstring).
+
+    Compiled: written as loops over the horizon, it costs ~1/10 of the numpy version (which
+    is dominated by the overhead of many small array operations) and is the one law of the
+    block. ``cost = (y0 + G_y da)' (y0 + G_y da) inv_w2 + (f0 + G_f da)' (...) inv_f2
+    + a' a inv_a2`` with ``da = a - a_nom``; ``G_w = d omega / d a`` (cockpit rates at the end of
+    each step), ``G_y = (Hc kron I3) G_w`` (the canal output), ``G_f = [u_nom]x S M``
+    (the felt-gravity direction).
+    """
+    N = a_nom.shape[0]
+    n = 3 * N
+    qd_nom = np.empty((N, 3))
+    q_nom = np.empty((N, 3))
+    for r in range(N):
+        for b in range(3):
+            acc_l = 0.0
+            acc_m = 0.0
+            for j in range(r + 1):
+                acc_l += L[r, j] * a_nom[j, b]
+                acc_m += M[r, j] * a_nom[j, b]
+            qd_nom[r, b] = qd[b] + acc_l
+            q_nom[r, b] = q[b] + steps_h[r] * qd[b] + acc_m
+    G_w = np.zeros((n, n))
+    G_f = np.zeros((n, n))
+    e_nom = np.empty((N, 3))
+    u_nom = np.empty((N, 3))
+    S = np.zeros((3, 3))
+    T = np.zeros((3, 3))
+    K = np.zeros((3, 3))
+    for r in range(N):
+        th, ps, ph = q_nom[r, 0], q_nom[r, 1], q_nom[r, 2]
+        st, ct = np.sin(th), np.cos(th)
+        sp, cp = np.sin(ps), np.cos(ps)
+        sf, cf = np.sin(ph), np.cos(ph)
+        # S_I(q) (kinematics.velocity_jacobians) and d(S_I qd)/dq at qd_nom.
+        S[0, 0], S[0, 1], S[0, 2] = cf * cp, sf, 0.0
+        S[1, 0], S[1, 1], S[1, 2] = -sf * cp, cf, 0.0
+        S[2, 0], S[2, 1], S[2, 2] = sp, 0.0, 1.0
+        v0, v1 = qd_nom[r, 0], qd_nom[r, 1]
+        T[0, 1], T[1, 1], T[2, 1] = -cf * sp * v0, sf * sp * v0, cp * v0
+        T[0, 2], T[1, 2], T[2, 2] = -sf * cp * v0 + cf * v1, -cf * cp * v0 - sf * v1, 0.0
+        for a in range(3):
+            e_nom[r, a] = (S[a, 0] * qd_nom[r, 0] + S[a, 1] * qd_nom[r, 1]
+                           + S[a, 2] * qd_nom[r, 2] - w_a[a])
+        # Felt gravity -R^T e_y: minus the second row of Rx(th) Ry(ps) Rz(ph).
+        ux = -(st * sp * cf + ct * sf)
+        uy = -(ct * cf - st * sp * sf)
+        uz = st * cp
+        u_nom[r, 0], u_nom[r, 1], u_nom[r, 2] = ux, uy, uz
+        # K = [u_nom]x S: d u_s / d q = u_nom x (S dq).
+        for b in range(3):
+            K[0, b] = -uz * S[1, b] + uy * S[2, b]
+            K[1, b] = uz * S[0, b] - ux * S[2, b]
+            K[2, b] = -uy * S[0, b] + ux * S[1, b]
+        for j in range(r + 1):
+            lj, mj = L[r, j], M[r, j]
+            for a in range(3):
+                for b in range(3):
+                    G_w[3 * r + a, 3 * j + b] = S[a, b] * lj + T[a, b] * mj
+                    G_f[3 * r + a, 3 * j + b] = K[a, b] * mj
+    # Canal output: y_r = obs_r x_e + sum_j Hc[r, j] e_j, per axis.
+    G_y = np.zeros((n, n))
+    y0 = np.zeros(n)
+    for r in range(N):
+        for a in range(3):
+            acc = 0.0
+            for i in range(xe.shape[0]):
+                acc += obs[r, i] * xe[i, a]
+            for j in range(r + 1):
+                acc += Hc[r, j] * e_nom[j, a]
+            y0[3 * r + a] = acc
+        for j in range(r + 1):
+            h = Hc[r, j]
+            for a in range(3):
+                row = 3 * r + a
+                src = 3 * j + a
+                for c in range(3 * (j + 1)):
+                    G_y[row, c] += h * G_w[src, c]
+    da = a_nom.ravel()
+    y0 = y0 - G_y @ da
+    f0 = (u_nom - u_a.reshape(1, 3)).ravel() - G_f @ da
+    H = inv_w2 * (G_y.T @ G_y) + inv_f2 * (G_f.T @ G_f)
+    g = inv_w2 * (G_y.T @ y0) + inv_f2 * (G_f.T @ f0)
+    for i in range(n):
+        H[i, i] += inv_a2
+    return H, g
+
+
+class MpcCueing:
+    """Model-predictive cueing: the perceived-motion error minimised over a horizon by a QP
+    (OSQP) within the machine's joint rate and acceleration limits (module docstring).
+
+    Parameters
+    ----------
+    params : CueingParams or MpcParams, optional
+        Only the ``mpc`` table is used; defaults if omitted.
+    limits : AxisLimits, optional, keyword-only
+        The machine's joint rate and acceleration limits
+        (:meth:`~spheresim.control.shaping.AxisLimits.from_machine`); None: unlimited.
+
+    Attributes
+    ----------
+    q, qd : (3,) arrays
+        The block's own joint angles (rad) and rates (rad/s).
+    solve_times_s : (n,) array
+        Wall time of each :meth:`step` (the QP's build and solve), s, the last 65536.
+    fallbacks : int
+        Steps whose solve gave no finite solution (the nominal accelerations were used).
+    """
+
+    mode = "mpc"
+
+    def __init__(self, params: CueingParams | MpcParams | None = None, *,
+                 limits: Any = None) -> None:
+        if params is None:
+            params = MpcParams()
+        if isinstance(params, CueingParams):
+            params = params.mpc
+        if not isinstance(params, MpcParams):
+            raise InputError("params: expected CueingParams or MpcParams, got "
+                             f"{type(params).__name__}")
+        self.params = p = params
+        self._rate = None if limits is None else np.asarray(limits.rate_rad_s, dtype=float)
+        self._accel = None if limits is None else np.asarray(limits.accel_rad_s2, dtype=float)
+        N, h = p.horizon_steps, p.step_s
+        self._N, self._h = N, h
+        # Canal model (one axis, 3 states), zero-order hold at the horizon step. Over the
+        # horizon y_k (end of step k) = C Ad^(k+1) x0 + sum_j (C Ad^(k-j) Bd + D [j = k]) e_j.
+        canal = canal_model()
+        self._canal = (canal.A, canal.B, canal.C, canal.D)
+        Ad, Bd, Cd, Dd, _ = cont2discrete(self._canal, h, method="zoh")
+        c, b = Cd[0], Bd[:, 0]
+        powers = [np.eye(len(b))]
+        for _ in range(N):
+            powers.append(Ad @ powers[-1])
+        self._obs = np.array([c @ powers[k + 1] for k in range(N)])  # (N, n)
+        markov = np.array([c @ powers[m] @ b for m in range(N)])
+        r = np.arange(N)
+        lag = r[:, None] - r[None, :]
+        self._Hc = np.where(lag >= 0, markov[np.clip(lag, 0, None)], 0.0)
+        self._Hc[r, r] += Dd[0, 0]
+        # Joint rates and angles at the end of step k from the accelerations a_j (j <= k):
+        # qd_k = qd0 + h sum a_j, q_k = q0 + (k+1) h qd0 + h^2 sum (k - j + 1/2) a_j.
+        low = (lag >= 0).astype(float)
+        self._L = h * low
+        self._M = h * h * (lag + 0.5) * low
+        self._Hc3 = np.kron(self._Hc, np.eye(3))
+        self._steps_h = h * (r + 1.0)
+        n = 3 * N
+        self._n = n
+        # Constraints: the accelerations, then the rates (h * cumulative sum) at every step.
+        A = sparse.vstack([sparse.identity(n), sparse.kron(self._L, np.eye(3))]).tocsc()
+        self._A = A
+        # The Hessian is dense: its upper triangle, column by column (OSQP's CSC form).
+        self._P_indptr = np.concatenate([[0], np.cumsum(np.arange(1, n + 1))])
+        self._P_indices = np.concatenate([np.arange(j + 1) for j in range(n)])
+        self._P_rows = self._P_indices
+        self._P_cols = np.repeat(np.arange(n), np.arange(1, n + 1))
+        self._solver: osqp.OSQP | None = None
+        if self._accel is not None:
+            self._lo = np.concatenate([np.tile(-self._accel, N), np.zeros(n)])
+            self._hi = -self._lo
+        self._discrete_dt: float | None = None
+        self._canal_dt: tuple[np.ndarray, np.ndarray] | None = None
+        self._xe = np.zeros((len(b), 3))
+        self._sol = np.zeros((N, 3))
+        self._f_lp = np.zeros(3)
+        self.q: np.ndarray | None = None
+        self.qd = np.zeros(3)
+        # Compile (or load from numba's cache) the QP's law now, not in the first step.
+        self._qp_warm()
+        self._times = np.zeros(_TIMES_KEPT)
+        self._n_times = 0
+        self.fallbacks = 0
+
+    def _qp_warm(self) -> None:
+        z = np.zeros(3)
+        _qp_terms(z, z, np.zeros((self._N, 3)), z, z, 1.0, 1.0, 1.0, self._xe, self._obs,
+                  self._Hc, self._L, self._M, self._steps_h)
+
+    @property
+    def is_reset(self) -> bool:
+        """Whether the block has a state (a sample has been seen since construction)."""
+        return self.q is not None
+
+    @property
+    def solve_times_s(self) -> np.ndarray:
+        """Wall time of each step, s (the last 65536 steps, oldest first)."""
+        k = self._n_times
+        if k <= _TIMES_KEPT:
+            return self._times[:k].copy()
+        i = k % _TIMES_KEPT
+        return np.concatenate([self._times[i:], self._times[:i]])
+
+    def _sf_I(self, sample: Any) -> np.ndarray:
+        f = getattr(sample, "specific_force_body_m_s2", None)
+        if f is None:  # unaccelerated flight: the reaction to gravity, in body axes
+            R_nb = np.asarray(sample.R_nb, dtype=float)
+            f = R_nb.T @ np.array([0.0, 0.0, -self.params.gravity_m_s2])
+        f = np.asarray(f, dtype=float)
+        if f.shape != (3,) or not np.all(np.isfinite(f)):
+            raise InputError(f"specific_force_body_m_s2: expected 3 finite numbers (m/s^2), "
+                             f"got {f!r}")
+        return P @ f
+
+    def _omega_a(self, sample: Any) -> np.ndarray:
+        w = np.asarray(sample.omega_body_rad_s, dtype=float)
+        if w.shape != (3,) or not np.all(np.isfinite(w)):
+            raise InputError(f"omega_body_rad_s: expected 3 finite numbers (rad/s), got {w!r}")
+        return P @ w
+
+    def reset(self, sample: Any) -> CueTarget:
+        """Start on ``sample`` (as the perceptual mode: the aircraft's attitude without heading,
+        turned so that the felt force points along the aircraft's specific force, at rest; the
+        pilot adapted to the aircraft's rate); returns the target for it."""
+        f = self._sf_I(sample)
+        R_a = aircraft_orientation_BI(sample.R_nb)
+        T = rot_y(-_heading_of(sample, R_a)) @ R_a
+        if np.linalg.norm(f) > 1e-3:
+            d, d_star = T[1, :], -_unit(f)
+            T = T @ _minimal_rotation(d, d_star, _angle(d, d_star)).T
+        self.q = joint_angles(T)
+        self.qd = np.zeros(3)
+        self._f_lp = f.copy()
+        self._sol = np.zeros((self._N, 3))
+        # Both pilots adapted to their own (constant) rate: the error state is the steady state
+        # of the canal for the difference, cockpit at rest minus aircraft.
+        A, B = self._canal[0], self._canal[1][:, 0]
+        e0 = -self._omega_a(sample)
+        self._xe = -np.outer(np.linalg.solve(A, B), e0)
+        return self._target(sample, limited=False)
+
+    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        n = self._n
+        if self._rate is None or self._accel is None:
+            inf = np.full(2 * n, np.inf)
+            return -inf, inf
+        # The block's rates are always within the limits (clipped below); if they were not,
+        # braking must stay feasible.
+        lo_r = np.minimum(-self._rate - self.qd, 0.0)
+        hi_r = np.maximum(self._rate - self.qd, 0.0)
+        n = self._n
+        lo, hi = self._lo, self._hi
+        lo[n:] = np.tile(lo_r, self._N)
+        hi[n:] = np.tile(hi_r, self._N)
+        return lo, hi
+
+    def _qp(self, w_a: np.ndarray, u_a: np.ndarray, weight_f: float,
+            a_nom: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Hessian (dense, (n, n)) and linear term ((n,)) of the QP in the accelerations."""
+        assert self.q is not None
+        p = self.params
+        return _qp_terms(
+            self.q, self.qd, np.ascontiguousarray(a_nom), w_a, u_a,
+            1.0 / math.radians(p.rotation_error_scale_deg_s) ** 2,
+            weight_f / math.radians(p.sf_direction_error_scale_deg) ** 2,
+            1.0 / p.joint_accel_scale_rad_s2 ** 2, self._xe, self._obs, self._Hc, self._L,
+            self._M, self._steps_h)
+
+    def _solve(self, H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+               x0: np.ndarray) -> np.ndarray | None:
+        Px = H[self._P_rows, self._P_cols]
+        if self._solver is None:
+            Pm = sparse.csc_matrix((Px, self._P_indices, self._P_indptr),
+                                   shape=(self._n, self._n))
+            self._solver = osqp.OSQP()
+            self._solver.setup(Pm, g, self._A, lo, hi, verbose=False, warm_starting=True,
+                               polishing=False, max_iter=self.params.solver_max_iter,
+                               eps_abs=1e-4, eps_rel=1e-4, check_termination=5)
+        else:
+            self._solver.update(Px=Px, q=g, l=lo, u=hi)
+        self._solver.warm_start(x=x0)
+        res = self._solver.solve(raise_error=False)
+        x = res.x
+        if res.info.status_val not in _GOOD or x is None or not np.all(np.isfinite(x)):
+            return None
+        return np.asarray(x, dtype=float)
+
+    def step(self, sample: Any, dt: float) -> CueTarget:
+        """Advance by ``dt`` (s) to ``sample`` and return the cue target for it."""
+        t0 = time.perf_counter()
+        dt = _check_dt(dt)
+        if self.q is None:
+            return self.reset(sample)
+        p = self.params
+        c = p.sf_lowpass_cutoff_rad_s
+        self._f_lp = self._f_lp + (1.0 - math.exp(-c * dt)) * (self._sf_I(sample) - self._f_lp)
+        n_a = float(np.linalg.norm(self._f_lp))
+        weight_f = min(1.0, n_a / p.gravity_m_s2)
+        u_a = self._f_lp / n_a if n_a > 1e-3 else np.zeros(3)
+        if n_a <= 1e-3:
+            weight_f = 0.0
+        w_a = self._omega_a(sample)
+        # Nominal accelerations: the previous solution, shifted by dt (linear between the steps'
+        # middles, held at the end).
+        k, frac = divmod(dt / self._h, 1.0)
+        i = np.minimum(np.arange(self._N) + int(k), self._N - 1)
+        i1 = np.minimum(i + 1, self._N - 1)
+        a_nom = (1.0 - frac) * self._sol[i] + frac * self._sol[i1]
+        lo, hi = self._bounds()
+        a_nom = np.clip(a_nom.ravel(), lo[:self._n], hi[:self._n]).reshape(self._N, 3)
+        H, g = self._qp(w_a, u_a, weight_f, a_nom)
+        x = self._solve(H, g, lo, hi, a_nom.ravel())
+        if x is None:
+            self.fallbacks += 1
+            x = a_nom.ravel()
+        self._sol = x.reshape(self._N, 3)
+        qd1 = self.qd + self._sol[0] * dt
+        limited = False
+        if self._rate is not None and self._accel is not None:
+            lo1 = np.maximum(-self._rate, self.qd - self._accel * dt)
+            hi1 = np.minimum(self._rate, self.qd + self._accel * dt)
+            lo1, hi1 = np.minimum(lo1, hi1), np.maximum(lo1, hi1)
+            clipped = np.clip(qd1, lo1, hi1)
+            # "limited": a limit binds on the first step (the QP's own bounds, or the clip).
+            limited = bool(np.any(clipped != qd1)
+                           or np.any(np.abs(self._sol[0]) >= (1.0 - 1e-3) * self._accel)
+                           or np.any(np.abs(clipped) >= (1.0 - 1e-3) * self._rate))
+            qd1 = clipped
+        self.q = self.q + 0.5 * (self.qd + qd1) * dt
+        self.qd = qd1
+        self._advance_canal(velocity_jacobians(self.q)[2] @ qd1 - w_a, dt)
+        target = self._target(sample, limited=limited)
+        self._times[self._n_times % _TIMES_KEPT] = time.perf_counter() - t0
+        self._n_times += 1
+        return target
+
+    def _advance_canal(self, e: np.ndarray, dt: float) -> None:
+        """The canal error state over ``dt`` with the rate difference ``e`` held (ZOH)."""
+        if self._discrete_dt is None or abs(dt - self._discrete_dt) > 1e-9 * self._discrete_dt:
+            Ad, Bd, _, _, _ = cont2discrete(self._canal, dt, method="zoh")
+            self._canal_dt, self._discrete_dt = (Ad, Bd[:, 0]), dt
+        assert self._canal_dt is not None
+        Ad, bd = self._canal_dt
+        self._xe = Ad @ self._xe + np.outer(bd, e)
+
+    def _target(self, sample: Any, *, limited: bool) -> CueTarget:
+        assert self.q is not None
+        R_T = orientation(self.q)
+        omega = velocity_jacobians(self.q)[2] @ self.qd
+        return CueTarget(
+            t_s=float(sample.t_s),
+            R_BI=_readonly(R_T),
+            omega_I_rad_s=_readonly(omega),
+            yaw_washout_rad=0.0,
+            felt_gravity_I=_readonly(felt_gravity_direction_I(R_T)),
+            aircraft_sf_direction_I=_sf_direction_or_none(sample),
+            tilt_rate_limited=bool(limited),
+            mode=self.mode,
+        )
