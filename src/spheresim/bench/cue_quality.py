@@ -19,6 +19,14 @@ along the aircraft's at every instant, ignoring every limit of the machine: a re
 much of the error comes from the g level alone (the otoliths' lead on the aircraft's changing g
 level tilts its pilot's perceived force). It is not a strict bound: a cockpit that anticipates
 that lead could do better.
+
+Each mode's cost per sample is measured apart (:func:`cueing_step_times`): the cueing block
+alone stepped over the flight, the wall and CPU time of each step (for ``mpc`` the building and
+solving of its QP), their median, 99th percentile and maximum in a second table; the last lines
+give them over all flights, with the machine's load (on a shared machine the wall time's tail
+is other processes' time). The goal of the
+model-predictive mode is a p99 of at most 5 ms, the budget of a 100 Hz sample with room for the
+rest of the front end.
 """
 
 from __future__ import annotations
@@ -27,11 +35,12 @@ import argparse
 import csv
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ideal_sf_ratio", "main", "record_csv", "run_flight"]
+__all__ = ["cueing_step_times", "ideal_sf_ratio", "main", "record_csv", "run_flight"]
 
 _P = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 #: The goals of the cueing issue (docs/fly.md).
@@ -83,6 +92,29 @@ def ideal_sf_ratio(trace, *, gravity_m_s2: float) -> float | None:
     return err(ideal) / still if still > 0 else None
 
 
+def cueing_step_times(trace, machine, mode: str) -> tuple[np.ndarray, np.ndarray]:
+    """Wall time and CPU time (s) of each step of the cueing block of ``mode`` over ``trace``,
+    each (N-1,): the block alone, with the machine's limits, as ``fly`` builds it. The CPU time
+    (the thread's, ``time.thread_time``) leaves out the time other processes of a shared
+    machine took the core; the wall time is what a real-time loop would see."""
+    import time
+
+    from ..control.shaping import AxisLimits
+    from ..cueing import make_cueing
+
+    cue = make_cueing(mode, limits=AxisLimits.from_machine(machine))
+    t = np.asarray(trace.t_s)
+    cue.reset(trace.sample(0))
+    wall = np.empty(len(t) - 1)
+    cpu = np.empty(len(t) - 1)
+    for k in range(1, len(t)):
+        s = trace.sample(k)
+        t0, c0 = time.perf_counter(), time.thread_time()
+        cue.step(s, t[k] - t[k - 1])
+        wall[k - 1], cpu[k - 1] = time.perf_counter() - t0, time.thread_time() - c0
+    return wall, cpu
+
+
 def run_flight(trace, machine, mode: str) -> dict:
     """Fly ``trace`` with cueing ``mode``; the benchmark's row (a dict)."""
     from ..pipeline.fly import fly
@@ -113,7 +145,18 @@ def run_flight(trace, machine, mode: str) -> dict:
                                                                                "inner")),
         "capability_exceeded": s["capability_exceeded"],
         "wall_time_s": s["wall_time_s"],
+        **_step_time_fields(*(times := cueing_step_times(trace, machine, mode))),
+        "_cueing_step_times_s": times,
     }
+
+
+def _step_time_fields(wall: np.ndarray, cpu: np.ndarray) -> dict:
+    return {"cueing_step_p50_ms": float(np.percentile(wall, 50)) * 1e3,
+            "cueing_step_p99_ms": float(np.percentile(wall, 99)) * 1e3,
+            "cueing_step_max_ms": float(np.max(wall)) * 1e3,
+            "cueing_step_cpu_p50_ms": float(np.percentile(cpu, 50)) * 1e3,
+            "cueing_step_cpu_p99_ms": float(np.percentile(cpu, 99)) * 1e3,
+            "cueing_step_cpu_max_ms": float(np.max(cpu)) * 1e3}
 
 
 def _fmt(x, spec=".2f") -> str:
@@ -137,6 +180,18 @@ def table(rows: list[dict], ideal: dict[str, float | None]) -> str:
             f"| {_fmt(r['mean_ratio'])} | {'met' if r['goal_met'] else 'missed'} "
             f"| {r['peak_torque_fraction']:.2f} / {r['peak_current_fraction']:.2f} / "
             f"{r['peak_voltage_fraction']:.2f} | {r['cue_target_error_rms_deg']:.2f} |")
+    return "\n".join(lines)
+
+
+def time_table(rows: list[dict]) -> str:
+    """The markdown table of the cueing blocks' step times (ms) per flight and mode."""
+    lines = ["| flight | mode | cueing step wall p50 / p99 / max (ms) "
+             "| CPU p50 / p99 / max (ms) |", "|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['flight']} | {r['mode']} | {r['cueing_step_p50_ms']:.2f} / "
+                     f"{r['cueing_step_p99_ms']:.2f} / {r['cueing_step_max_ms']:.1f} "
+                     f"| {r['cueing_step_cpu_p50_ms']:.2f} / {r['cueing_step_cpu_p99_ms']:.2f} / "
+                     f"{r['cueing_step_cpu_max_ms']:.1f} |")
     return "\n".join(lines)
 
 
@@ -189,13 +244,25 @@ def main(argv: list[str] | None = None) -> int:
             for mode in modes:
                 rows.append(run_flight(trace, machine, mode))
                 bar.advance(task)
-    md = table(rows, ideal)
+    md = table(rows, ideal) + "\n\n" + time_table(rows)
     print(md)
     met = [r for r in rows if r["mode"] == DEFAULT_CUEING and r["goal_met"]]
     n_def = sum(r["mode"] == DEFAULT_CUEING for r in rows)
     print(f"\ngoal met on {len(met)} of {n_def} flights with the default mode ({DEFAULT_CUEING}); "
           f"within torque/current/voltage limits on "
           f"{sum(r['within_limits'] for r in rows)} of {len(rows)} runs")
+    for mode in modes:
+        mine = [r.pop("_cueing_step_times_s") for r in rows if r["mode"] == mode]
+        wall = np.concatenate([m[0] for m in mine])
+        cpu = np.concatenate([m[1] for m in mine])
+        f = _step_time_fields(wall, cpu)
+        line = (f"{mode}: cueing step over all {len(wall)} samples, wall p50 / p99 / max "
+                f"{f['cueing_step_p50_ms']:.2f} / {f['cueing_step_p99_ms']:.2f} / "
+                f"{f['cueing_step_max_ms']:.1f} ms, CPU {f['cueing_step_cpu_p50_ms']:.2f} / "
+                f"{f['cueing_step_cpu_p99_ms']:.2f} / {f['cueing_step_cpu_max_ms']:.1f} ms "
+                f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+        print(line)
+        md += "\n\n" + line
     (out / "cue_quality.md").write_text(md + "\n")
     (out / "cue_quality.json").write_text(json.dumps({"rows": rows, "ideal_sf_ratio": ideal},
                                                      indent=2))

@@ -9,7 +9,8 @@ Prediction (causal)
     each step, ``3 N`` of them); the joint rates and angles follow exactly from the block's own
     state ``(q, qd)``.
 
-Cost, per step ``k`` of the horizon (each term ``(error / scale)^2``, scales in ``[mpc]``)
+Cost, summed over the steps of the horizon (each term ``(error / scale)^2``, the scales in
+``[mpc]``)
     - perceived angular velocity: the semicircular-canal model of
       :mod:`spheresim.perception.vestibular` (Telban and Cardullo), discretised with a
       zero-order hold at ``step_s``, run on the difference ``omega_c - omega_a`` of the
@@ -17,8 +18,10 @@ Cost, per step ``k`` of the horizon (each term ``(error / scale)^2``, scales in 
       is the difference of the two pilots' perceived rates). Its state is the block's own,
       advanced each sample with the rates actually given, so the prediction starts from what the
       pilot has felt so far (the canals' washout: a sustained rate the pilot no longer feels
-      costs little to withhold). The dead zone of the metric (the thresholds) is not modelled:
-      a QP's cost is quadratic;
+      costs little to withhold). As in the metric, what counts is the part of each axis' error
+      beyond its perception threshold (a dead zone, made quadratic with slack variables
+      ``s >= |y| - threshold``, ``s`` in the cost), plus the whole error weighted by
+      ``rotation_quadratic_weight`` (small: it keeps sub-threshold motion from being free);
     - felt-force direction: the cockpit's felt gravity ``u_s = -R_BI^T e_y``, linearised about
       the predicted orientation (``u_s ~ u_nom + u_nom x (S_I(q_nom) dq)``), against the
       aircraft's specific-force direction, weighted by ``min(1, |f_a| / g)`` as the metric does
@@ -43,10 +46,11 @@ Linearisation and limits
     in the machine), the joint angles integrated exactly for the constant acceleration.
 
 Solver
-    OSQP (``osqp``): the problem's sparsity pattern (a dense upper-triangular Hessian, a constant
-    constraint matrix) is fixed at construction; each sample updates the Hessian's values, the
-    linear term and the bounds in place and warm-starts from the shifted previous solution; the
-    iterations are bounded (``solver_max_iter``). A solve that ends without a finite solution
+    OSQP (``osqp``): the problem's sparsity pattern (a dense upper-triangular Hessian in the
+    accelerations, diagonal in the slacks; constraint rows for the accelerations, the rates and
+    the dead zone) is fixed at construction; each sample updates the matrices' values, the
+    linear term and the bounds in place (``OSQP.update``) and warm-starts from the shifted
+    previous solution; the iterations are bounded (``solver_max_iter``). A solve that ends without a finite solution
     falls back to the nominal accelerations (clipped to the limits) and is counted in
     :attr:`MpcCueing.fallbacks`. The wall time of each step (building and solving) is kept in
     :attr:`MpcCueing.solve_times_s` (the last 65536 steps).
@@ -72,7 +76,7 @@ from scipy.signal import cont2discrete
 from ..errors import InputError
 from ..model.inverse_kinematics import joint_angles
 from ..model.kinematics import orientation, rot_y, velocity_jacobians
-from ..perception.vestibular import canal_model
+from ..perception.vestibular import ROTATION_THRESHOLD_RAD_S, canal_model
 from .attitude import (
     CueTarget,
     P,
@@ -133,8 +137,10 @@ def _skew(u: np.ndarray) -> np.ndarray:
 
 @nb.njit(cache=True)
 def _qp_terms(q, qd, a_nom, w_a, u_a, inv_w2, inv_f2, inv_a2, xe, obs, Hc, L, M, steps_h):
-    """The QP's Hessian ``H`` (n, n) and linear term ``g`` (n,) in the accelerations ``a``
-    ((N, 3) flattened, rad/s^2), linearised about the nominal ``a_nom`` (module docstring).
+    """The quadratic model in the accelerations ``a`` ((N, 3) flattened, rad/s^2), linearised
+    about the nominal ``a_nom`` (module docstring): its Hessian ``H`` (n, n) and linear term
+    ``g`` (n,), and the canal output ``y = y0 + G_y a`` (rad/s, (n,) and (n, n)) and its value
+    ``y_nom`` at ``a_nom``.
 
     Compiled: written as loops over the horizon, it costs ~1/10 of the numpy version (which
     is dominated by the overhead of many small array operations) and is the one law of the
@@ -212,14 +218,41 @@ def _qp_terms(q, qd, a_nom, w_a, u_a, inv_w2, inv_f2, inv_a2, xe, obs, Hc, L, M,
                 src = 3 * j + a
                 for c in range(3 * (j + 1)):
                     G_y[row, c] += h * G_w[src, c]
+    # The products by loops over the block-triangular structure (G[r, c] = 0 for block(c) >
+    # block(r)), not BLAS: a threaded BLAS on a loaded machine made the median step 10x slower.
     da = a_nom.ravel()
-    y0 = y0 - G_y @ da
-    f0 = (u_nom - u_a.reshape(1, 3)).ravel() - G_f @ da
-    H = inv_w2 * (G_y.T @ G_y) + inv_f2 * (G_f.T @ G_f)
-    g = inv_w2 * (G_y.T @ y0) + inv_f2 * (G_f.T @ f0)
+    f0 = (u_nom - u_a.reshape(1, 3)).ravel()
+    y_nom = y0.copy()
+    for r in range(n):
+        top = 3 * (r // 3 + 1)
+        acc_y = 0.0
+        acc_f = 0.0
+        for c in range(top):
+            acc_y += G_y[r, c] * da[c]
+            acc_f += G_f[r, c] * da[c]
+        y0[r] -= acc_y
+        f0[r] -= acc_f
+    H = np.zeros((n, n))
+    g = np.zeros(n)
     for i in range(n):
+        lo_i = 3 * (i // 3)
+        acc_y = 0.0
+        acc_f = 0.0
+        for r in range(lo_i, n):
+            acc_y += G_y[r, i] * y0[r]
+            acc_f += G_f[r, i] * f0[r]
+        g[i] = inv_w2 * acc_y + inv_f2 * acc_f
+        for k in range(i, n):
+            start = max(lo_i, 3 * (k // 3))
+            acc_y = 0.0
+            acc_f = 0.0
+            for r in range(start, n):
+                acc_y += G_y[r, i] * G_y[r, k]
+                acc_f += G_f[r, i] * G_f[r, k]
+            H[i, k] = inv_w2 * acc_y + inv_f2 * acc_f
+            H[k, i] = H[i, k]
         H[i, i] += inv_a2
-    return H, g
+    return H, g, G_y, y0, y_nom
 
 
 class MpcCueing:
@@ -284,20 +317,41 @@ class MpcCueing:
         self._steps_h = h * (r + 1.0)
         n = 3 * N
         self._n = n
-        # Constraints: the accelerations, then the rates (h * cumulative sum) at every step.
-        A = sparse.vstack([sparse.identity(n), sparse.kron(self._L, np.eye(3))]).tocsc()
-        self._A = A
-        # The Hessian is dense: its upper triangle, column by column (OSQP's CSC form).
-        self._P_indptr = np.concatenate([[0], np.cumsum(np.arange(1, n + 1))])
-        self._P_indices = np.concatenate([np.arange(j + 1) for j in range(n)])
-        self._P_rows = self._P_indices
+        # Variables: the accelerations a (n), then the slacks s (n) of the canal output beyond
+        # the rotation thresholds. Constraints: the accelerations; the rates (h * cumulative
+        # sum) at every step; y - s <= thr and y + s >= -thr with y = y0 + G_y a, so that
+        # s >= |y| - thr, and minimising s^2 makes it the part of |y| above the threshold.
+        blk = np.kron(low, np.ones((3, 3)))  # block lower-triangular pattern of G_y
+        eye = np.eye(n)
+        pattern = np.block([[eye, 0 * eye], [np.kron(low, np.eye(3)), 0 * eye],
+                            [blk, eye], [blk, eye]]) != 0
+        cols, rows = np.nonzero(pattern.T)  # column by column: OSQP's CSC order
+        self._A_rows, self._A_cols = rows, cols
+        self._A_full = np.zeros(pattern.shape)
+        self._A_full[:n, :n] = eye
+        self._A_full[n:2 * n, :n] = np.kron(self._L, np.eye(3))
+        self._A_full[2 * n:3 * n, n:] = -eye
+        self._A_full[3 * n:, n:] = eye
+        self._A_indptr = np.concatenate([[0], np.cumsum(pattern.sum(axis=0))])
+        # The Hessian: the accelerations' block is dense (its upper triangle, column by
+        # column), the slacks' diagonal.
+        tri_rows = np.concatenate([np.arange(j + 1) for j in range(n)])
+        self._P_rows = tri_rows
         self._P_cols = np.repeat(np.arange(n), np.arange(1, n + 1))
-        self._solver: osqp.OSQP | None = None
+        self._P_indices = np.concatenate([tri_rows, np.arange(n, 2 * n)])
+        self._P_indptr = np.concatenate([[0], np.cumsum(np.arange(1, n + 1)),
+                                         n * (n + 1) // 2 + np.arange(1, n + 1)])
+        self._thr = np.tile(ROTATION_THRESHOLD_RAD_S, N)
+        self._lo = np.full(4 * n, -np.inf)
+        self._hi = np.full(4 * n, np.inf)
         if self._accel is not None:
-            self._lo = np.concatenate([np.tile(-self._accel, N), np.zeros(n)])
-            self._hi = -self._lo
-        self._discrete_dt: float | None = None
-        self._canal_dt: tuple[np.ndarray, np.ndarray] | None = None
+            self._lo[:n], self._hi[:n] = np.tile(-self._accel, N), np.tile(self._accel, N)
+        self._solver: osqp.OSQP | None = None
+        # The canal's three poles are real and distinct (-1/tau_a, -1/tau_1, -1/tau_2).
+        lam, V = np.linalg.eig(canal.A)
+        assert np.all(np.abs(lam.imag) == 0) and len(set(np.round(lam.real, 9))) == 3
+        V_inv = np.linalg.inv(V.real)
+        self._canal_modes = (V.real, V_inv @ canal.B[:, 0], V_inv, lam.real)
         self._xe = np.zeros((len(b), 3))
         self._sol = np.zeros((N, 3))
         self._f_lp = np.zeros(3)
@@ -305,6 +359,7 @@ class MpcCueing:
         self.qd = np.zeros(3)
         # Compile (or load from numba's cache) the QP's law now, not in the first step.
         self._qp_warm()
+        self._solve_warm()
         self._times = np.zeros(_TIMES_KEPT)
         self._n_times = 0
         self.fallbacks = 0
@@ -313,6 +368,12 @@ class MpcCueing:
         z = np.zeros(3)
         _qp_terms(z, z, np.zeros((self._N, 3)), z, z, 1.0, 1.0, 1.0, self._xe, self._obs,
                   self._Hc, self._L, self._M, self._steps_h)
+
+    def _solve_warm(self) -> None:
+        # Set OSQP up (its symbolic factorisation) now, not in the first step.
+        self.q, self.qd = np.zeros(3), np.zeros(3)
+        self._solve(np.zeros(3), np.array([0.0, -1.0, 0.0]), 1.0, np.zeros((self._N, 3)))
+        self.q = None
 
     @property
     def is_reset(self) -> bool:
@@ -366,51 +427,63 @@ class MpcCueing:
         self._xe = -np.outer(np.linalg.solve(A, B), e0)
         return self._target(sample, limited=False)
 
-    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        n = self._n
-        if self._rate is None or self._accel is None:
-            inf = np.full(2 * n, np.inf)
-            return -inf, inf
+    def _bounds(self) -> None:
+        """The rate rows of the bounds, from the current joint rates."""
+        if self._rate is None:
+            return
         # The block's rates are always within the limits (clipped below); if they were not,
         # braking must stay feasible.
-        lo_r = np.minimum(-self._rate - self.qd, 0.0)
-        hi_r = np.maximum(self._rate - self.qd, 0.0)
         n = self._n
-        lo, hi = self._lo, self._hi
-        lo[n:] = np.tile(lo_r, self._N)
-        hi[n:] = np.tile(hi_r, self._N)
-        return lo, hi
+        self._lo[n:2 * n] = np.tile(np.minimum(-self._rate - self.qd, 0.0), self._N)
+        self._hi[n:2 * n] = np.tile(np.maximum(self._rate - self.qd, 0.0), self._N)
 
-    def _qp(self, w_a: np.ndarray, u_a: np.ndarray, weight_f: float,
-            a_nom: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Hessian (dense, (n, n)) and linear term ((n,)) of the QP in the accelerations."""
+    def _quadratic_model(self, w_a: np.ndarray, u_a: np.ndarray, weight_f: float,
+                         a_nom: np.ndarray, *, rotation_weight: float = 1.0
+                         ) -> tuple[np.ndarray, ...]:
+        """:func:`_qp_terms` at the block's state: ``H``, ``g`` of the cost with the canal
+        output's quadratic weighted by ``rotation_weight``, and ``G_y``, ``y0``, ``y_nom``."""
         assert self.q is not None
         p = self.params
         return _qp_terms(
             self.q, self.qd, np.ascontiguousarray(a_nom), w_a, u_a,
-            1.0 / math.radians(p.rotation_error_scale_deg_s) ** 2,
+            rotation_weight / math.radians(p.rotation_error_scale_deg_s) ** 2,
             weight_f / math.radians(p.sf_direction_error_scale_deg) ** 2,
             1.0 / p.joint_accel_scale_rad_s2 ** 2, self._xe, self._obs, self._Hc, self._L,
             self._M, self._steps_h)
 
-    def _solve(self, H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-               x0: np.ndarray) -> np.ndarray | None:
-        Px = H[self._P_rows, self._P_cols]
+    def _solve(self, w_a: np.ndarray, u_a: np.ndarray, weight_f: float,
+               a_nom: np.ndarray) -> np.ndarray | None:
+        """Build and solve the QP; its accelerations (n,), or None if it gave none."""
+        p, n = self.params, self._n
+        inv_w2 = 1.0 / math.radians(p.rotation_error_scale_deg_s) ** 2
+        H, g, G_y, y0, y_nom = self._quadratic_model(w_a, u_a, weight_f, a_nom,
+                                              rotation_weight=p.rotation_quadratic_weight)
+        self._bounds()
+        lo, hi = self._lo, self._hi
+        hi[2 * n:3 * n] = self._thr - y0
+        lo[3 * n:] = -self._thr - y0
+        A = self._A_full
+        A[2 * n:3 * n, :n] = G_y
+        A[3 * n:, :n] = G_y
+        Ax = A[self._A_rows, self._A_cols]
+        Px = np.concatenate([H[self._P_rows, self._P_cols], np.full(n, inv_w2)])
+        q = np.concatenate([g, np.zeros(n)])
+        x0 = np.concatenate([a_nom.ravel(), np.maximum(np.abs(y_nom) - self._thr, 0.0)])
         if self._solver is None:
-            Pm = sparse.csc_matrix((Px, self._P_indices, self._P_indptr),
-                                   shape=(self._n, self._n))
+            Pm = sparse.csc_matrix((Px, self._P_indices, self._P_indptr), shape=(2 * n, 2 * n))
+            Am = sparse.csc_matrix((Ax, self._A_rows, self._A_indptr), shape=A.shape)
             self._solver = osqp.OSQP()
-            self._solver.setup(Pm, g, self._A, lo, hi, verbose=False, warm_starting=True,
-                               polishing=False, max_iter=self.params.solver_max_iter,
+            self._solver.setup(Pm, q, Am, lo, hi, verbose=False, warm_starting=True,
+                               polishing=False, max_iter=p.solver_max_iter,
                                eps_abs=1e-4, eps_rel=1e-4, check_termination=5)
         else:
-            self._solver.update(Px=Px, q=g, l=lo, u=hi)
+            self._solver.update(Px=Px, Ax=Ax, q=q, l=lo, u=hi)
         self._solver.warm_start(x=x0)
         res = self._solver.solve(raise_error=False)
         x = res.x
         if res.info.status_val not in _GOOD or x is None or not np.all(np.isfinite(x)):
             return None
-        return np.asarray(x, dtype=float)
+        return np.asarray(x[:n], dtype=float)
 
     def step(self, sample: Any, dt: float) -> CueTarget:
         """Advance by ``dt`` (s) to ``sample`` and return the cue target for it."""
@@ -433,10 +506,9 @@ class MpcCueing:
         i = np.minimum(np.arange(self._N) + int(k), self._N - 1)
         i1 = np.minimum(i + 1, self._N - 1)
         a_nom = (1.0 - frac) * self._sol[i] + frac * self._sol[i1]
-        lo, hi = self._bounds()
-        a_nom = np.clip(a_nom.ravel(), lo[:self._n], hi[:self._n]).reshape(self._N, 3)
-        H, g = self._qp(w_a, u_a, weight_f, a_nom)
-        x = self._solve(H, g, lo, hi, a_nom.ravel())
+        n = self._n
+        a_nom = np.clip(a_nom.ravel(), self._lo[:n], self._hi[:n]).reshape(self._N, 3)
+        x = self._solve(w_a, u_a, weight_f, a_nom)
         if x is None:
             self.fallbacks += 1
             x = a_nom.ravel()
@@ -462,12 +534,13 @@ class MpcCueing:
         return target
 
     def _advance_canal(self, e: np.ndarray, dt: float) -> None:
-        """The canal error state over ``dt`` with the rate difference ``e`` held (ZOH)."""
-        if self._discrete_dt is None or abs(dt - self._discrete_dt) > 1e-9 * self._discrete_dt:
-            Ad, Bd, _, _, _ = cont2discrete(self._canal, dt, method="zoh")
-            self._canal_dt, self._discrete_dt = (Ad, Bd[:, 0]), dt
-        assert self._canal_dt is not None
-        Ad, bd = self._canal_dt
+        """The canal error state over ``dt`` with the rate difference ``e`` held (ZOH), exact
+        for any ``dt`` through the modal form (a recording's jittered steps would otherwise
+        need a matrix exponential per sample)."""
+        V, V_inv_b, V_inv, lam = self._canal_modes
+        ex = np.exp(lam * dt)
+        Ad = (V * ex) @ V_inv
+        bd = V @ ((ex - 1.0) / lam * V_inv_b)
         self._xe = Ad @ self._xe + np.outer(bd, e)
 
     def _target(self, sample: Any, *, limited: bool) -> CueTarget:

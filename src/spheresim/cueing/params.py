@@ -123,7 +123,10 @@ class MpcParams:
     step_s : float
         Length of one horizon step, s.
     rotation_error_scale_deg_s : float
-        Perceived rotation error (deg/s) that costs as much as ``sf_direction_error_scale_deg``.
+        Perceived rotation error beyond the threshold (deg/s) of unit cost.
+    rotation_quadratic_weight : float
+        Weight, 0-1, of the whole perceived rotation error (below the threshold too) beside its
+        part beyond the threshold, -.
     sf_direction_error_scale_deg : float
         Felt-force direction error (deg, at 1 g or more) of unit cost.
     joint_accel_scale_rad_s2 : float
@@ -136,9 +139,10 @@ class MpcParams:
         Largest number of OSQP iterations per sample, -.
     """
 
-    horizon_steps: int = 20
-    step_s: float = 0.05
-    rotation_error_scale_deg_s: float = 3.0
+    horizon_steps: int = 10
+    step_s: float = 0.1
+    rotation_error_scale_deg_s: float = 1.5
+    rotation_quadratic_weight: float = 0.1
     sf_direction_error_scale_deg: float = 3.0
     joint_accel_scale_rad_s2: float = 20.0
     sf_lowpass_cutoff_rad_s: float = 2.0
@@ -188,6 +192,7 @@ _RULES: dict[str, dict[str, tuple[str, str]]] = {
         "horizon_steps": ("count", "an integer from 1 to 200"),
         "step_s": ("positive", "a positive number (s)"),
         "rotation_error_scale_deg_s": ("positive", "a positive number (deg/s)"),
+        "rotation_quadratic_weight": ("fraction", "a number from 0 to 1"),
         "sf_direction_error_scale_deg": ("positive", "a positive number (deg)"),
         "joint_accel_scale_rad_s2": ("positive", "a positive number (rad/s^2)"),
         "sf_lowpass_cutoff_rad_s": ("positive", "a positive number (rad/s)"),
@@ -230,6 +235,8 @@ def _check(section: str, key: str, value: Any, where: str) -> float | int:
         return int(value)
     x = float(value)
     ok = math.isfinite(x) and (x > 0 if kind == "positive" else x >= 0)
+    if kind == "fraction":
+        ok = ok and x <= 1.0
     if not ok:
         raise InputError(f"{where}: key '{full}' = {value!r}; expected {expected}")
     return x
