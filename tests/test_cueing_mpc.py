@@ -227,30 +227,24 @@ def _quality(samples, out, *, head=(0.0, -0.65, 0.0)):
                        cockpit_omega_I=w, cockpit_sf_I=f_c, gravity_m_s2=G)
 
 
-def test_perceived_error_is_below_a_still_cockpits_on_a_take_off_and_climb():
-    # 0.5 s at rest; 3 s of take-off run (0.3 g forward: the pilot is pushed into the seat
-    # back, which a still cockpit cannot give); 1.5 s of rotation and climb (pitch 0.15 rad/s,
-    # 1.2 g); 1 s rolling at 0.3 rad/s with a side force. Both channels must be better than
-    # not moving; for reference the still cockpit has ratio 1 by definition.
+def test_perceived_error_is_below_a_still_cockpits_in_a_flat_skidding_turn():
+    # 0.5 s level; in 0.5 s into a flat turn on the rudder: yaw at 15 deg/s about the seat axis
+    # with a side force of 3 m/s^2 (the pilot pushed sideways, 17 deg off the seat), held 5.5 s;
+    # out again in 0.5 s. A still cockpit feels neither. The cockpit should yaw with the
+    # aircraft and tilt its felt force to the side: well below a still cockpit's error on both
+    # channels (measured 0.14 and 0.60; the perceptual mode 0.15 and 0.62).
     rates, forces = [], []
-    for k in range(600):
+    for k in range(800):
         t = k * DT
-        if t < 0.5:
-            w, f = np.zeros(3), [0.0, 0.0, -G]
-        elif t < 3.5:
-            w, f = np.zeros(3), [3.0, 0.0, -G]
-        elif t < 5.0:
-            w, f = np.array([0.0, 0.15, 0.0]), [1.0, 0.0, -1.2 * G]
-        else:
-            w, f = np.array([0.3, 0.0, 0.0]), [0.0, 1.5, -G]
-        rates.append(w)
-        forces.append(np.array(f))
+        x = min(1.0, max(0.0, (t - 0.5) / 0.5)) if t <= 6.5 else max(0.0, 1.0 - (t - 6.5) / 0.5)
+        rates.append(np.array([0.0, 0.0, math.radians(15.0) * x]))
+        forces.append(np.array([0.0, 3.0 * x, -G]))
     samples = flight(rates, forces)
     out = run(make_cueing("mpc", limits=LIMITS), samples)
     q = _quality(samples, out)
-    assert q.angular_velocity_ratio < 0.9
-    assert q.sf_direction_ratio < 0.9
-    assert q.mean_ratio < 0.75
+    assert q.angular_velocity_ratio < 0.3
+    assert q.sf_direction_ratio < 0.75
+    assert q.mean_ratio < 0.5
 
 
 def test_shipped_defaults_are_the_dataclass_defaults():
