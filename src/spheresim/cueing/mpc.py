@@ -50,10 +50,10 @@ Solver
     accelerations, diagonal in the slacks; constraint rows for the accelerations, the rates and
     the dead zone) is fixed at construction; each sample updates the matrices' values, the
     linear term and the bounds in place (``OSQP.update``) and warm-starts from the shifted
-    previous solution; the iterations are bounded (``solver_max_iter``). A solve that ends without a finite solution
-    falls back to the nominal accelerations (clipped to the limits) and is counted in
-    :attr:`MpcCueing.fallbacks`. The wall time of each step (building and solving) is kept in
-    :attr:`MpcCueing.solve_times_s` (the last 65536 steps).
+    previous solution; the iterations are bounded (``solver_max_iter``). A solve that ends
+    without a finite solution falls back to the nominal accelerations (clipped to the limits)
+    and is counted in :attr:`MpcCueing.fallbacks`. The wall time of each step (building and
+    solving) is kept in :attr:`MpcCueing.solve_times_s` (the last 65536 steps).
 
 Hazards: as the perceptual mode's: the rotation about the vertical is unbounded by design; rates
 and accelerations are bounded here by the machine's limits (and again by the shaper and the
