@@ -4,7 +4,10 @@ synthetic flights written out here, the machine's limits over the whole envelope
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -293,3 +296,26 @@ def test_a_user_file_changes_the_horizon(tmp_path):
 def test_bad_params_object_is_refused():
     with pytest.raises(InputError, match="CueingParams or MpcParams"):
         MpcCueing(object())  # type: ignore[arg-type]
+
+
+def test_fly_cli_flies_with_mpc_cueing_within_the_limits(tmp_path):
+    out = tmp_path / "fly"
+    r = subprocess.run([sys.executable, "-m", "spheresim.cli", "fly", "--maneuver",
+                        "aileron-roll", "--duration", "4", "--cueing", "mpc", "--out", str(out),
+                        "--json", "--no-animation"], capture_output=True, text=True, check=True)
+    s = json.loads(r.stdout)
+    assert s["cueing"] == "mpc"
+    for axis in ("outer", "middle", "inner"):
+        assert s[axis]["peak_torque_Nm"] < s[axis]["torque_limit_Nm"]
+    assert 0 <= s["cue_quality"]["angular_velocity_ratio"] < 1
+
+
+def test_fly_cli_refuses_a_bad_mpc_parameter_in_one_line(tmp_path):
+    cfg = tmp_path / "cue.toml"
+    cfg.write_text("[mpc]\nstep_s = 0\n")
+    r = subprocess.run([sys.executable, "-m", "spheresim.cli", "fly", "--maneuver",
+                        "aileron-roll", "--cueing", "mpc", "--cueing-config", str(cfg), "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "mpc.step_s" in r.stderr and "a positive number (s)" in r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
