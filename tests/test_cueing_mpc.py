@@ -102,7 +102,8 @@ def _nonlinear_cost(cue: MpcCueing, a: np.ndarray, w_a, u_a, weight_f) -> float:
     """The QP's cost evaluated without linearising: joint motion integrated exactly for the
     accelerations ``a`` (N, 3), the cockpit rate from the kinematics' Jacobian, the canal
     simulated step by step (scipy's ZOH discretisation of the vestibular model), the felt
-    gravity from the forward kinematics."""
+    gravity from the forward kinematics; the aircraft's rate decays with the prediction's time
+    constant (taken at the end of each step)."""
     p = cue.params
     N, h = p.horizon_steps, p.step_s
     sys = canal_model()
@@ -113,7 +114,8 @@ def _nonlinear_cost(cue: MpcCueing, a: np.ndarray, w_a, u_a, weight_f) -> float:
     for k in range(N):
         q = q + qd * h + 0.5 * a[k] * h * h
         qd = qd + a[k] * h
-        e = velocity_jacobians(q)[2] @ qd - w_a
+        e = velocity_jacobians(q)[2] @ qd - w_a * math.exp(-(k + 1) * h
+                                                           / p.rate_prediction_time_constant_s)
         x = Ad @ x + np.outer(Bd[:, 0], e)
         y = Cd[0] @ x + Dd[0, 0] * e
         u_s = -orientation(q)[1, :]
@@ -130,7 +132,8 @@ def test_qp_is_the_first_order_model_of_the_nonlinear_cost(psi_deg):
     # gradient of the cost itself (the QP is its Gauss-Newton model), computed here by central
     # differences of the cost simulated without any linearisation; also at the gimbal lock.
     rng = np.random.default_rng(int(psi_deg) + 100)
-    cue = MpcCueing(CueingParams(mpc=MpcParams(horizon_steps=6, step_s=0.08)))
+    cue = MpcCueing(CueingParams(mpc=MpcParams(horizon_steps=6, step_s=0.08,
+                                               rate_prediction_time_constant_s=0.4)))
     cue.q = np.array([0.4, math.radians(psi_deg), -1.1])
     cue.qd = rng.uniform(-1.0, 1.0, 3)
     cue._xe = rng.normal(scale=0.05, size=cue._xe.shape)

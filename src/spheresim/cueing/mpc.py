@@ -4,7 +4,8 @@ horizon that minimise what the pilot would perceive wrongly, within the machine'
 Prediction (causal)
     The aircraft's body rates ``omega_a`` and (low-passed, order 1) specific force ``f_a`` are
     held at the current sample's over the horizon, in body (= cockpit) axes: a steady manoeuvre
-    (a turn, a loop's pull, a roll) continues as it is. The horizon is ``horizon_steps`` steps
+    (a turn, a loop's pull, a roll) continues as it is. (The rates can instead decay with
+    ``rate_prediction_time_constant_s``; held, the default, did best on the benchmark.) The horizon is ``horizon_steps`` steps
     of ``step_s``. The decision variables are the joint accelerations ``a_k`` (rad/s², held over
     each step, ``3 N`` of them); the joint rates and angles follow exactly from the block's own
     state ``(q, qd)``.
@@ -137,7 +138,8 @@ def _skew(u: np.ndarray) -> np.ndarray:
 
 @nb.njit(cache=True)
 def _qp_terms(q, qd, a_nom, w_a, u_a, inv_w2, inv_f2, inv_a2, xe, obs, Hc, L, M, steps_h):
-    """The quadratic model in the accelerations ``a`` ((N, 3) flattened, rad/s^2), linearised
+    """The quadratic model (``w_a``: the aircraft's predicted rate at each step, (N, 3)) in the
+    accelerations ``a`` ((N, 3) flattened, rad/s^2), linearised
     about the nominal ``a_nom`` (module docstring): its Hessian ``H`` (n, n) and linear term
     ``g`` (n,), and the canal output ``y = y0 + G_y a`` (rad/s, (n,) and (n, n)) and its value
     ``y_nom`` at ``a_nom``.
@@ -183,7 +185,7 @@ def _qp_terms(q, qd, a_nom, w_a, u_a, inv_w2, inv_f2, inv_a2, xe, obs, Hc, L, M,
         T[0, 2], T[1, 2], T[2, 2] = -sf * cp * v0 + cf * v1, -cf * cp * v0 - sf * v1, 0.0
         for a in range(3):
             e_nom[r, a] = (S[a, 0] * qd_nom[r, 0] + S[a, 1] * qd_nom[r, 1]
-                           + S[a, 2] * qd_nom[r, 2] - w_a[a])
+                           + S[a, 2] * qd_nom[r, 2] - w_a[r, a])
         # Felt gravity -R^T e_y: minus the second row of Rx(th) Ry(ps) Rz(ph).
         ux = -(st * sp * cf + ct * sf)
         uy = -(ct * cf - st * sp * sf)
@@ -315,6 +317,9 @@ class MpcCueing:
         self._M = h * h * (lag + 0.5) * low
         self._Hc3 = np.kron(self._Hc, np.eye(3))
         self._steps_h = h * (r + 1.0)
+        # The aircraft's rate over the horizon (the input over step k, taken at its end): the
+        # current one, decaying with the prediction's time constant (held if it is long).
+        self._rate_decay = np.exp(-self._steps_h / p.rate_prediction_time_constant_s)
         n = 3 * N
         self._n = n
         # Variables: the accelerations a (n), then the slacks s (n) of the canal output beyond
@@ -366,7 +371,7 @@ class MpcCueing:
 
     def _qp_warm(self) -> None:
         z = np.zeros(3)
-        _qp_terms(z, z, np.zeros((self._N, 3)), z, z, 1.0, 1.0, 1.0, self._xe, self._obs,
+        _qp_terms(z, z, np.zeros((self._N, 3)), np.zeros((self._N, 3)), z, 1.0, 1.0, 1.0, self._xe, self._obs,
                   self._Hc, self._L, self._M, self._steps_h)
 
     def _solve_warm(self) -> None:
@@ -441,11 +446,13 @@ class MpcCueing:
                          a_nom: np.ndarray, *, rotation_weight: float = 1.0
                          ) -> tuple[np.ndarray, ...]:
         """:func:`_qp_terms` at the block's state: ``H``, ``g`` of the cost with the canal
-        output's quadratic weighted by ``rotation_weight``, and ``G_y``, ``y0``, ``y_nom``."""
+        output's quadratic weighted by ``rotation_weight``, and ``G_y``, ``y0``, ``y_nom``.
+        ``w_a``: the aircraft's current rate (3,), predicted to decay over the horizon."""
         assert self.q is not None
         p = self.params
+        w_pred = np.outer(self._rate_decay, w_a)
         return _qp_terms(
-            self.q, self.qd, np.ascontiguousarray(a_nom), w_a, u_a,
+            self.q, self.qd, np.ascontiguousarray(a_nom), w_pred, u_a,
             rotation_weight / math.radians(p.rotation_error_scale_deg_s) ** 2,
             weight_f / math.radians(p.sf_direction_error_scale_deg) ** 2,
             1.0 / p.joint_accel_scale_rad_s2 ** 2, self._xe, self._obs, self._Hc, self._L,

@@ -133,6 +133,9 @@ class MpcParams:
         Joint acceleration (rad/s²) of unit cost (smoothness).
     sf_lowpass_cutoff_rad_s : float
         Cut-off of the order-1 low-pass of the aircraft's specific force, rad/s.
+    rate_prediction_time_constant_s : float
+        Time constant (s) with which the aircraft's rate is predicted to decay over the
+        horizon (long: held).
     gravity_m_s2 : float
         Gravity, m/s² (weight of the force; the specific force of a sample that has none).
     solver_max_iter : int
@@ -146,6 +149,7 @@ class MpcParams:
     sf_direction_error_scale_deg: float = 3.0
     joint_accel_scale_rad_s2: float = 20.0
     sf_lowpass_cutoff_rad_s: float = 2.0
+    rate_prediction_time_constant_s: float = 1e6
     gravity_m_s2: float = 9.80665
     solver_max_iter: int = 100
 
@@ -196,6 +200,7 @@ _RULES: dict[str, dict[str, tuple[str, str]]] = {
         "sf_direction_error_scale_deg": ("positive", "a positive number (deg)"),
         "joint_accel_scale_rad_s2": ("positive", "a positive number (rad/s^2)"),
         "sf_lowpass_cutoff_rad_s": ("positive", "a positive number (rad/s)"),
+        "rate_prediction_time_constant_s": ("positive", "a positive number (s)"),
         "gravity_m_s2": ("positive", "a positive number (m/s^2)"),
         "solver_max_iter": ("iterations", "an integer from 1 to 100000"),
     },
