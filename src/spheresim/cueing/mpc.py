@@ -5,10 +5,10 @@ Prediction (causal)
     The aircraft's body rates ``omega_a`` and (low-passed, order 1) specific force ``f_a`` are
     held at the current sample's over the horizon, in body (= cockpit) axes: a steady manoeuvre
     (a turn, a loop's pull, a roll) continues as it is. (The rates can instead decay with
-    ``rate_prediction_time_constant_s``; held, the default, did best on the benchmark.) The horizon is ``horizon_steps`` steps
-    of ``step_s``. The decision variables are the joint accelerations ``a_k`` (rad/s², held over
-    each step, ``3 N`` of them); the joint rates and angles follow exactly from the block's own
-    state ``(q, qd)``.
+    ``rate_prediction_time_constant_s``; held, the default, did best on the benchmark.) The
+    horizon is ``horizon_steps`` steps of ``step_s``. The decision variables are the joint
+    accelerations ``a_k`` (rad/s², held over each step, ``3 N`` of them); the joint rates and
+    angles follow exactly from the block's own state ``(q, qd)``.
 
 Cost, summed over the steps of the horizon (each term ``(error / scale)^2``, the scales in
 ``[mpc]``)
@@ -371,8 +371,9 @@ class MpcCueing:
 
     def _qp_warm(self) -> None:
         z = np.zeros(3)
-        _qp_terms(z, z, np.zeros((self._N, 3)), np.zeros((self._N, 3)), z, 1.0, 1.0, 1.0, self._xe, self._obs,
-                  self._Hc, self._L, self._M, self._steps_h)
+        zn = np.zeros((self._N, 3))
+        _qp_terms(z, z, zn, zn, z, 1.0, 1.0, 1.0, self._xe, self._obs, self._Hc, self._L,
+                  self._M, self._steps_h)
 
     def _solve_warm(self) -> None:
         # Set OSQP up (its symbolic factorisation) now, not in the first step.
