@@ -226,7 +226,10 @@ def test_bounded_joint_rates_equal_scipy_bvls(q, omega, prev, rate, acc):
     cost = lambda x: float(np.sum((A @ x - b) ** 2))  # noqa: E731
     assert cost(qd) <= cost(np.clip(ref, lo, hi)) + 1e-10 * (1.0 + cost(ref))
     free = np.linalg.lstsq(A, b, rcond=None)[0]
-    assert limited == (not (np.all(free >= lo) and np.all(free <= hi)))
+    if np.all(free >= lo + 1e-9) and np.all(free <= hi - 1e-9):
+        assert not limited  # (on a bound to rounding either answer is right)
+    elif np.any(free < lo - 1e-9) or np.any(free > hi + 1e-9):
+        assert limited
 
 
 def test_tuning_scores_a_flat_spin_as_reproduced():
