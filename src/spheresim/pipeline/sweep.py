@@ -15,8 +15,8 @@ results are the same. ``benchmarks/sweep_gear_ratio.toml`` is an example.
 
 Config keys (every section but ``[base]`` is optional)::
 
-    [base]       machine (preset or path), controller, dt_s, cueing ('attitude' or
-                 'specific-force'), chunk_size (designs per task)
+    [base]       machine (preset or path), controller, dt_s, cueing (a cueing mode, default
+                 'attitude'), chunk_size (designs per task)
     [grid]       "<param>" = [values...]            (Cartesian product)
     [random]     n, seed, "<param>" = [low, high]   (uniform) or {choices = [...]} or
                  {low, high, log = true}
