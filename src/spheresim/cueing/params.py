@@ -144,9 +144,9 @@ class MpcParams:
 
     horizon_steps: int = 10
     step_s: float = 0.1
-    rotation_error_scale_deg_s: float = 1.5
+    rotation_error_scale_deg_s: float = 3.0
     rotation_quadratic_weight: float = 0.1
-    sf_direction_error_scale_deg: float = 3.0
+    sf_direction_error_scale_deg: float = 2.0
     joint_accel_scale_rad_s2: float = 20.0
     sf_lowpass_cutoff_rad_s: float = 2.0
     rate_prediction_time_constant_s: float = 1e6
