@@ -41,9 +41,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..control.shaping import AxisLimits, axis_accel
+from ..control.shaping import AxisLimits
 from ..errors import InputError, MachineError
 from ..model.machine import AXES, Machine
+from . import rtcore
 
 __all__ = ["CommandLimiter", "ReferenceGuard", "SafetyLimits", "axis_limits"]
 
@@ -221,7 +222,8 @@ class SafetyLimits:
 
 
 class ReferenceGuard:
-    """Rate, acceleration and angle limits on the reference (module docstring).
+    """Rate, acceleration and angle limits on the reference (module docstring); a thin wrapper
+    over the compiled law :func:`~.rtcore.guard_step`.
 
     Parameters
     ----------
@@ -240,43 +242,79 @@ class ReferenceGuard:
     def __init__(self, limits: SafetyLimits, period_s: float) -> None:
         self.limits = limits
         self.h = float(period_s)
-        self._vmax = [float(v) for v in limits.rate_rad_s]
-        self._amax = [float(a) for a in limits.accel_rad_s2]
-        stop = [v * v / (2.0 * a) + v * self.h for v, a in zip(self._vmax, self._amax)]
-        self._lo = [float(lo) + s if math.isfinite(lo) else -math.inf
-                    for lo, s in zip(limits.angle_min_rad, stop)]
-        self._hi = [float(hi) - s if math.isfinite(hi) else math.inf
-                    for hi, s in zip(limits.angle_max_rad, stop)]
+        vmax = np.array(limits.rate_rad_s, dtype=float)
+        amax = np.array(limits.accel_rad_s2, dtype=float)
+        stop = vmax * vmax / (2.0 * amax) + vmax * self.h
+        lo = np.where(np.isfinite(limits.angle_min_rad), limits.angle_min_rad + stop, -np.inf)
+        hi = np.where(np.isfinite(limits.angle_max_rad), limits.angle_max_rad - stop, np.inf)
         for j in range(3):
-            if self._lo[j] > self._hi[j]:
+            if lo[j] > hi[j]:
                 raise InputError(
                     f"angle limits of the {AXES[j]} ring are narrower than twice the stopping "
                     f"distance at the rate limit ({stop[j]:.3g} rad): lower the rate limit")
-        # Pass-through tolerances: a quarter of one tick of the acceleration limit.
-        self._tol_v = [0.25 * a * self.h for a in self._amax]
-        self._tol_q = [0.25 * a * self.h * self.h + 1e-12 for a in self._amax]
+        row = {"vmax_rad_s": vmax, "amax_rad_s2": amax, "lo_rad": lo, "hi_rad": hi,
+               # Pass-through tolerances: a quarter of one tick of the acceleration limit.
+               "tol_q_rad": 0.25 * amax * self.h * self.h + 1e-12,
+               "tol_v_rad_s": 0.25 * amax * self.h}
+        #: The compiled law's parameters, rows :data:`~.rtcore.GUARD_FIELDS`.
+        self.params = np.ascontiguousarray([row[f] for f in rtcore.GUARD_FIELDS], dtype=float)
+        self.params.setflags(write=False)
+        self._state = np.zeros((2, 3))
+        self._req = np.zeros((3, 3))
+        self._out = np.zeros((4, 3))
         self.reset(np.zeros(3))
 
     def reset(self, q, qd=None) -> None:
         """Put the reference at ``q`` (rad) with rate ``qd`` (rad/s, clipped to the limit)."""
-        self._x = [float(v) for v in np.asarray(q, dtype=float)]
-        qd = np.zeros(3) if qd is None else np.asarray(qd, dtype=float)
-        self._v = [min(vm, max(-vm, float(v))) for v, vm in zip(qd, self._vmax)]
-        for j in range(3):
-            if not (math.isfinite(self._x[j]) and math.isfinite(self._v[j])):
-                raise ValueError(f"ReferenceGuard.reset: non-finite state {self._x}, {self._v}")
-        self.limited = np.zeros(3, dtype=bool)
-        self.last = (np.array(self._x), np.array(self._v), np.zeros(3))
+        x = np.array(q, dtype=float).reshape(3)
+        vmax = self.params[rtcore.G_VMAX]
+        v = np.zeros(3) if qd is None else np.clip(np.array(qd, dtype=float).reshape(3),
+                                                   -vmax, vmax)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(v))):
+            raise ValueError(f"ReferenceGuard.reset: non-finite state {x}, {v}")
+        self._state[0] = x
+        self._state[1] = v
+        self._out[:] = 0.0
+        self._out[0] = x
+        self._out[1] = v
+
+    @property
+    def last(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The last step's output ``(q, qd, qdd)`` (copies; after a reset: the reset state at
+        rest)."""
+        o = self._out
+        return o[0].copy(), o[1].copy(), o[2].copy()
+
+    @property
+    def state_buffer(self) -> np.ndarray:
+        """The guard's (2, 3) state (angle, rate at the next tick's start) itself, no copy: for
+        the tick, read-only."""
+        return self._state
+
+    @property
+    def limited(self) -> np.ndarray:
+        """Per axis, whether the last step had to depart from the request."""
+        return self._out[3] != 0.0
 
     @property
     def q(self) -> np.ndarray:
         """The reference angle at the next tick's start (rad)."""
-        return np.array(self._x)
+        return self._state[0].copy()
 
     @property
     def qd(self) -> np.ndarray:
         """The reference rate at the next tick's start (rad/s)."""
-        return np.array(self._v)
+        return self._state[1].copy()
+
+    def step_into(self, q_d, qd_d, qdd_d) -> np.ndarray:
+        """:meth:`step` without copies, for the tick: returns the guard's own (4, 3) output
+        buffer (angle, rate, acceleration, limited), valid until the next step."""
+        req = self._req
+        req[0] = q_d
+        req[1] = qd_d
+        req[2] = qdd_d
+        rtcore.guard_step(self.params, self._state, self.h, req, self._out)
+        return self._out
 
     def step(self, q_d, qd_d, qdd_d) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The reference for this tick from the requested ``(q, qd, qdd)`` at its start.
@@ -285,37 +323,13 @@ class ReferenceGuard:
         over it; within the limits by construction. A non-finite request holds the reference
         (braking to rest at its current angle).
         """
-        h = self.h
-        out_q, out_v, out_a = [0.0] * 3, [0.0] * 3, [0.0] * 3
-        limited = [False] * 3
-        for j in range(3):
-            x, v = self._x[j], self._v[j]
-            vmax, amax = self._vmax[j], self._amax[j]
-            pq, pv, pa = float(q_d[j]), float(qd_d[j]), float(qdd_d[j])
-            if not (math.isfinite(pq) and math.isfinite(pv) and math.isfinite(pa)):
-                pq, pv, pa = x, 0.0, 0.0
-            if pq < self._lo[j] or pq > self._hi[j]:
-                pq, pv, pa = min(self._hi[j], max(self._lo[j], pq)), 0.0, 0.0
-            if (abs(pq - x) <= self._tol_q[j] and abs(pv - v) <= self._tol_v[j]
-                    and abs(pa) <= amax and abs(pv) <= vmax and abs(pv + pa * h) <= vmax):
-                x, v, a = pq, pv, pa
-            else:
-                # Track the request's trajectory over this step: a virtual target at its
-                # end-of-step angle, moving at its end-of-step rate (exact feed-forward).
-                u = min(vmax, max(-vmax, pv + pa * h))
-                p1 = pq + pv * h + 0.5 * pa * h * h
-                a = axis_accel(x - (p1 - u * h), v - u, v, amax, vmax, h)
-                limited[j] = True
-            out_q[j], out_v[j], out_a[j] = x, v, a
-            self._x[j] = x + v * h + 0.5 * a * h * h
-            self._v[j] = v + a * h
-        self.limited = np.array(limited)
-        self.last = (np.array(out_q), np.array(out_v), np.array(out_a))
+        self.step_into(q_d, qd_d, qdd_d)
         return self.last
 
 
 class CommandLimiter:
-    """Voltage, current, torque, rate and angle limits on the motor command (module docstring).
+    """Voltage, current, torque, rate and angle limits on the motor command (module docstring);
+    a thin wrapper over the compiled law :func:`~.rtcore.command_limit`.
 
     Parameters
     ----------
@@ -333,51 +347,43 @@ class CommandLimiter:
     def __init__(self, limits: SafetyLimits, period_s: float) -> None:
         self.limits = limits
         h = float(period_s)
-        self._R = [float(x) for x in limits.resistance]
-        self._E = [float(ke * n) for ke, n in zip(limits.back_emf_constant, limits.gear_ratio)]
-        self._e = [math.exp(-h * r / ll) for r, ll in zip(limits.resistance, limits.inductance)]
-        self._I = [float(i) * limits.current_margin for i in limits.current_A]
-        self._V = [float(v) for v in limits.voltage_V]
-        self._vmax = [float(v) for v in limits.rate_rad_s]
-        self._lo = [float(x) for x in limits.angle_min_rad]
-        self._hi = [float(x) for x in limits.angle_max_rad]
-        self.counts = {"voltage": 0, "current": 0, "rate": 0, "angle": 0, "non_finite": 0}
+        row = {"resistance": limits.resistance,
+               "emf_constant": limits.back_emf_constant * limits.gear_ratio,
+               "decay": np.exp(-h * limits.resistance / limits.inductance),
+               "current_A": limits.current_A * limits.current_margin,
+               "voltage_V": limits.voltage_V, "rate_rad_s": limits.rate_rad_s,
+               "angle_min_rad": limits.angle_min_rad, "angle_max_rad": limits.angle_max_rad}
+        #: The compiled law's parameters, rows :data:`~.rtcore.LIMITER_FIELDS`.
+        self.params = np.ascontiguousarray([row[f] for f in rtcore.LIMITER_FIELDS],
+                                           dtype=float)
+        self.params.setflags(write=False)
+        self._counts = np.zeros(len(rtcore.LIMITER_COUNTS), dtype=np.int64)
+        self._v = np.zeros(3)
+        self._q = np.zeros(3)
+        self._qd = np.zeros(3)
+        self._i = np.zeros(3)
+        self._out = np.zeros(3)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """How many axis-ticks each limit bound (a snapshot)."""
+        return {k: int(n) for k, n in zip(rtcore.LIMITER_COUNTS, self._counts, strict=True)}
+
+    def reset_counts(self) -> None:
+        """Set every counter to zero."""
+        self._counts[:] = 0
+
+    def limit_into(self, v_cmd, q, qd, i) -> np.ndarray:
+        """:meth:`limit` into the limiter's own (3,) buffer (valid until the next call)."""
+        self._v[:] = v_cmd
+        self._q[:] = q
+        self._qd[:] = qd
+        self._i[:] = i
+        rtcore.command_limit(self.params, self._v, self._q, self._qd, self._i, self._out,
+                             self._counts)
+        return self._out
 
     def limit(self, v_cmd, q, qd, i) -> np.ndarray:
         """The command (V, (3,)) within the limits for measured angles ``q``, rates ``qd`` and
         currents ``i``."""
-        out = [0.0, 0.0, 0.0]
-        c = self.counts
-        for j in range(3):
-            v = float(v_cmd[j])
-            if not math.isfinite(v):
-                c["non_finite"] += 1
-                v = 0.0
-            e, R = self._e[j], self._R[j]
-            emf = self._E[j] * float(qd[j])
-            ij = float(i[j])
-            # Range of V keeping the end-of-tick current within +-I (exact ZOH response).
-            k = R / (1.0 - e)
-            v_lo = emf + k * (-self._I[j] - e * ij)
-            v_hi = emf + k * (self._I[j] - e * ij)
-            # A ring beyond its rate (or angle) limit may only be slowed (pushed back).
-            w, qj = float(qd[j]), float(q[j])
-            if w > self._vmax[j] or (qj > self._hi[j] and w >= 0.0):
-                cap = emf - k * e * ij  # end-of-tick current <= 0
-                if cap < v_hi:
-                    v_hi = max(v_lo, cap)
-                    c["rate" if w > self._vmax[j] else "angle"] += v > v_hi
-            elif w < -self._vmax[j] or (qj < self._lo[j] and w <= 0.0):
-                cap = emf - k * e * ij  # end-of-tick current >= 0
-                if cap > v_lo:
-                    v_lo = min(v_hi, cap)
-                    c["rate" if w < -self._vmax[j] else "angle"] += v < v_lo
-            if v > v_hi or v < v_lo:
-                c["current"] += 1
-                v = min(v_hi, max(v_lo, v))
-            V = self._V[j]
-            if v > V or v < -V:
-                c["voltage"] += 1
-                v = min(V, max(-V, v))
-            out[j] = v
-        return np.array(out)
+        return self.limit_into(v_cmd, q, qd, i).copy()

@@ -69,6 +69,7 @@ from ..control.shaping import AxisLimits
 from ..errors import InputError
 from ..model.machine import AXES, Machine
 from .drives import STATUS_ESTOP_INPUT, STATUS_FAULT
+from . import rtcore
 from .limits import CommandLimiter, ReferenceGuard, SafetyLimits, axis_limits
 from .paths import HomePath, KinematicLimits, PlanError, SoftStart
 
@@ -95,6 +96,14 @@ COMMANDS: tuple[str, ...] = ("start", "park", "estop", "reset")
 
 #: States in which the controller drives the machine.
 _ACTIVE = frozenset({"homing", "ready", "engaged", "parking", "parked"})
+
+
+def _vec(a) -> np.ndarray:
+    """A (3,) float64 array of drive feedback for the compiled check (no copy when it is one
+    already; anything else is converted, and a wrong shape raises ValueError)."""
+    if type(a) is np.ndarray and a.dtype == np.float64 and a.shape == (3,):
+        return a
+    return np.ascontiguousarray(np.asarray(a, dtype=float).reshape(3))
 
 
 class TransitionRefused(Exception):
@@ -279,10 +288,17 @@ class Supervisor:
         self.guard = ReferenceGuard(self.limits, self.h)
         self.command_limiter = CommandLimiter(self.limits, self.h)
         lim = self.limits
-        self._rate_trip = lim.rate_rad_s * (1.0 + lim.rate_tolerance)
-        self._current_trip = lim.current_A * (1.0 + lim.current_tolerance)
-        self._lo_trip = lim.angle_min_rad - lim.angle_tolerance_rad
-        self._hi_trip = lim.angle_max_rad + lim.angle_tolerance_rad
+        trip = {"rate_rad_s": lim.rate_rad_s * (1.0 + lim.rate_tolerance),
+                "current_A": lim.current_A * (1.0 + lim.current_tolerance),
+                "lo_rad": lim.angle_min_rad - lim.angle_tolerance_rad,
+                "hi_rad": lim.angle_max_rad + lim.angle_tolerance_rad}
+        #: Thresholds of the measured checks (:func:`~.rtcore.measured_check`), rows
+        #: :data:`~.rtcore.TRIP_FIELDS`.
+        self.trip = np.ascontiguousarray([trip[f] for f in rtcore.TRIP_FIELDS], dtype=float)
+        self.trip.setflags(write=False)
+        # The measured state (angles, rates, currents) this tick: one buffer, written in place
+        # by the compiled feedback check; _fb_q/_fb_qd/_fb_i are views of it.
+        self._x = np.zeros(9)
 
         self.state = "idle"
         self.state_since = 0.0
@@ -300,9 +316,11 @@ class Supervisor:
         self._soft: SoftStart | None = None
         self._epoch = -1
         self._holding = False
-        self._fb_q: np.ndarray | None = None
-        self._fb_qd = np.zeros(3)
-        self._fb_i = np.zeros(3)
+        self._fb_q: np.ndarray | None = None  # None until the first good feedback
+        self._fb_qd = self._x[3:6]
+        self._fb_i = self._x[6:9]
+        self._zeros = np.zeros(3)
+        self._zeros.setflags(write=False)
         self._fb_t = 0.0
         self._fb_bad_since: float | None = None
         self._tracking_ok = True
@@ -450,7 +468,8 @@ class Supervisor:
     def _start_homing(self, t: float, reason: str) -> None:
         if not self.transition("homing", t, reason):
             return
-        q, qd = self._fb_q, np.clip(self._fb_qd, -self.limits.rate_rad_s, self.limits.rate_rad_s)
+        q = self._fb_q.copy()
+        qd = np.clip(self._fb_qd, -self.limits.rate_rad_s, self.limits.rate_rad_s)
         self.guard.reset(q, qd)
         self._new_path(t, q, qd, np.zeros(3))
 
@@ -459,7 +478,7 @@ class Supervisor:
         if not self.transition("parking", t, reason):
             return
         if from_measured or not self._tracking_ok:
-            q = self._fb_q
+            q = self._fb_q.copy()
             qd = np.clip(self._fb_qd, -self.limits.rate_rad_s, self.limits.rate_rad_s)
             qdd = np.zeros(3)
             self.guard.reset(q, qd)
@@ -491,10 +510,10 @@ class Supervisor:
                     to=[float(x) for x in self.home], brake_s=round(path.brake_s, 4),
                     duration_s=round(path.duration_s, 4))
 
-    def _at_home(self, q: np.ndarray, qd: np.ndarray) -> bool:
+    def _at_home(self) -> bool:
         c = self.config
-        return bool(np.all(np.abs(q - self.home) <= c.home_tolerance_rad)
-                    and np.all(np.abs(qd) <= c.home_rate_tolerance_rad_s))
+        return bool(rtcore.at_home(self._x, self.home, c.home_tolerance_rad,
+                                   c.home_rate_tolerance_rad_s))
 
     # -- feedback and measured checks ------------------------------------------------------------
     def _feedback(self, t: float, fb) -> bool:
@@ -502,15 +521,12 @@ class Supervisor:
         good = False
         if fb is not None and bool(getattr(fb, "ok", False)):
             try:
-                q = np.asarray(fb.angles, dtype=float).reshape(3)
-                qd = np.asarray(fb.rates, dtype=float).reshape(3)
-                i = np.asarray(fb.currents, dtype=float).reshape(3)
-                good = bool(np.all(np.isfinite(q)) and np.all(np.isfinite(qd))
-                            and np.all(np.isfinite(i)))
+                good = rtcore.take_feedback(_vec(fb.angles), _vec(fb.rates), _vec(fb.currents),
+                                            self._x)
             except (TypeError, ValueError, AttributeError):
                 good = False
         if good:
-            self._fb_q, self._fb_qd, self._fb_i, self._fb_t = q, qd, i, t
+            self._fb_q, self._fb_t = self._x[0:3], t
             if self._fb_bad_since is not None:
                 self._event("drive_feedback_back", after_s=round(t - self._fb_bad_since, 6))
             self._fb_bad_since = None
@@ -530,7 +546,7 @@ class Supervisor:
                               f"{t - self._fb_bad_since:.3f} s (> {self.config.drive_timeout_s} s)")
         # Extrapolate the last good feedback meanwhile.
         dt = t - self._fb_t
-        self._fb_q = self._fb_q + self._fb_qd * dt
+        self._fb_q += self._fb_qd * dt  # in place: a view of the state buffer
         self._fb_t = t
         return True
 
@@ -542,36 +558,32 @@ class Supervisor:
             self.fault(t, "drive reports a fault")
 
     def _check_measured(self, t: float) -> None:
+        assert self._fb_q is not None, "called only with feedback (_feedback() returned True)"
+        active = self.state in _ACTIVE
+        code = rtcore.measured_check(self.trip, self._x, self.guard.state_buffer[0],
+                                     self.config.max_tracking_error_rad, active)
+        if active:
+            self._tracking_ok = code // 4 != 4
+        if code == 0:
+            return
+        reason, j = rtcore.CHECK_REASONS[code // 4], code % 4
         q, qd, i = self._fb_q, self._fb_qd, self._fb_i
-        assert q is not None, "called only with feedback (_feedback() returned True)"
-        bad = np.abs(qd) > self._rate_trip
-        if bad.any():
-            j = int(np.argmax(bad))
+        if reason == "rate":
             self.fault(t, f"measured rate of the {AXES[j]} ring {qd[j]:.4g} rad/s beyond the "
                           f"limit {self.limits.rate_rad_s[j]:.4g} rad/s "
                           f"(+{self.limits.rate_tolerance:.0%})")
-            return
-        bad = np.abs(i) > self._current_trip
-        if bad.any():
-            j = int(np.argmax(bad))
+        elif reason == "current":
             self.fault(t, f"measured current of the {AXES[j]} motor {i[j]:.4g} A beyond the "
                           f"current/torque limit {self.limits.current_A[j]:.4g} A "
                           f"(+{self.limits.current_tolerance:.0%})")
-            return
-        bad = (q < self._lo_trip) | (q > self._hi_trip)
-        if bad.any():
-            j = int(np.argmax(bad))
+        elif reason == "angle":
             self.fault(t, f"measured angle of the {AXES[j]} ring {q[j]:.4g} rad beyond its "
                           "angle limits")
-            return
-        if self.state in _ACTIVE:
-            err = np.abs(self.guard.q - q)
-            self._tracking_ok = bool(np.all(err <= self.config.max_tracking_error_rad))
-            if not self._tracking_ok:
-                j = int(np.argmax(err))
-                self.fault(t, f"tracking error of the {AXES[j]} ring {math.degrees(err[j]):.1f} "
-                              f"deg beyond {math.degrees(self.config.max_tracking_error_rad):.1f}"
-                              " deg")
+        else:
+            err = abs(float(self.guard.state_buffer[0, j]) - float(q[j]))
+            self.fault(t, f"tracking error of the {AXES[j]} ring {math.degrees(err):.1f} "
+                          f"deg beyond {math.degrees(self.config.max_tracking_error_rad):.1f}"
+                          " deg")
 
     # -- the tick --------------------------------------------------------------------------------
     def _off(self) -> SupervisorOutput:
@@ -633,7 +645,7 @@ class Supervisor:
                 self._do_estop(t, "no path to follow")
                 return self._off()
             desired = self._path.evaluate(t)
-            if self._path.done(t) and self._at_home(self._fb_q, self._fb_qd):
+            if self._path.done(t) and self._at_home():
                 self.transition("ready" if st == "homing" else "parked", t, "home reached")
                 desired = (self.home.copy(), np.zeros(3), np.zeros(3))
                 mode = "hold-home"
@@ -717,19 +729,24 @@ class Supervisor:
             return self._off()
         if self.state == "estop":
             return self._off()
-        q, qd, qdd = self.guard.step(*desired)
+        g = self.guard.step_into(*desired)
         self.mode = mode
-        return SupervisorOutput(True, q, qd, qdd, mode)
+        return SupervisorOutput(True, g[0], g[1], g[2], mode)
 
     def limit_command(self, v_cmd, out: SupervisorOutput | None = None) -> np.ndarray:
         """The command (V) to send: zero unless active, else within every limit."""
         if (out is not None and not out.active) or self.state in ("estop", "idle") \
                 or self._fb_q is None or self._estop_flag.is_set():
             return np.zeros(3)
-        return self.command_limiter.limit(v_cmd, self._fb_q, self._fb_qd, self._fb_i)
+        return self.command_limiter.limit_into(v_cmd, self._fb_q, self._fb_qd, self._fb_i)
 
     @property
     def feedback_state(self) -> np.ndarray:
         """The (possibly extrapolated) measured state ``(q, qd, i)`` (9,) used this tick."""
-        q = self._fb_q if self._fb_q is not None else np.zeros(3)
-        return np.concatenate([q, self._fb_qd, self._fb_i])
+        return self._x.copy()
+
+    @property
+    def feedback_buffer(self) -> np.ndarray:
+        """The supervisor's own (9,) state buffer behind :attr:`feedback_state` (no copy: for
+        the tick, read-only, valid until the next step)."""
+        return self._x
