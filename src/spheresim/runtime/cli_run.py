@@ -28,6 +28,7 @@ from urllib.parse import urlsplit
 # The registries: the names --controller and --cueing offer.
 from ..control.registry import CONTROLLERS
 from ..cueing import CUEING_MODES
+from .rtenv import AFFINITY_CHOICES, SCHED_CHOICES
 
 __all__ = ["DEFAULT_ESTOP_PORT", "add_replay_parser", "add_run_parser", "build_drive",
            "build_source", "cmd_replay", "cmd_run"]
@@ -60,7 +61,34 @@ RUN_REPORT_MEANING: dict[str, str] = {
     "live": "live chain: epochs (resynchronisations), hold_steps (segments held for a late "
             "sample), gate_resyncs",
     "log": "the tick log and event log written",
+    "realtime": "what the loop's thread ran with: gc (frozen and disabled or on), affinity "
+                "(loop_cpus, helper_cpus, or why not), sched (policy and why)",
+    "floor": "an empty busy-waiting paced loop just before and after the run: ticks, missed "
+             "(count), missed_fraction (both together), run_missed_fraction, run_over_floor "
+             "(ratio)",
 }
+
+
+def _realtime_line(out: dict) -> str:
+    """One line on what the loop's thread ran with."""
+    rt = out.get("realtime", {})
+    if "gc" not in rt:
+        return f"real-time settings: none ({rt.get('why', 'not used')})"
+    aff = rt["affinity"]
+    aff_s = (f"loop on CPU {aff['loop_cpus']}, helpers on {aff['helper_cpus']}" if aff["used"]
+             else f"no affinity ({aff['why']})")
+    sch = rt["sched"]
+    return f"real-time settings: gc {rt['gc']}; {aff_s}; {sch['policy']} ({sch['why']})"
+
+
+def _floor_line(fl: dict) -> str:
+    """One line: the run's misses beside the empty loop's."""
+    parts = [f"{k} {fl[k]['missed']} of {fl[k]['ticks']}" for k in ("before", "after")
+             if k in fl]
+    ratio = fl.get("run_over_floor")
+    return (f"floor (empty busy-waiting loop): {100 * fl['missed_fraction']:.3f} % missed "
+            f"({', '.join(parts)}); this run {100 * fl['run_missed_fraction']:.3f} %"
+            + (f", {ratio:.2f}x the floor" if ratio is not None else ""))
 
 
 def _allow_from(text: str | None) -> list[str]:
@@ -194,6 +222,19 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
                         "0 .. one period; default one period: never sleep, which keeps the "
                         "core and its caches and halves the tick time on a virtual machine, "
                         "at the price of one busy core)")
+    p.add_argument("--affinity", choices=list(AFFINITY_CHOICES), default="auto",
+                   help="auto: the loop on one core and its helper processes on the others, "
+                        "where there are two cores or more (default); off: as the system "
+                        "schedules")
+    p.add_argument("--sched", choices=list(SCHED_CHOICES), default="auto",
+                   help="scheduling policy of the loop: auto (SCHED_FIFO where permitted and "
+                        "the pacing sleeps, --spin-us at most half a period; else "
+                        "SCHED_OTHER), fifo (needs sleeping pacing: busy-waiting under "
+                        "SCHED_FIFO stalls up to 48 ms), other")
+    p.add_argument("--floor", choices=["auto", "on", "off"], default="auto",
+                   help="measure an empty busy-waiting paced loop for the run's duration just "
+                        "before and after it, and report its missed deadlines beside the "
+                        "run's (auto: for runs of 10 s or more)")
     p.set_defaults(func=cmd_run)
     return p
 
@@ -215,7 +256,7 @@ def cmd_run(args) -> int:
     from ..errors import InputError
     from ..model.machine import load_machine
     from .clock import MonotonicClock
-    from .loop import RealTimeLoop
+    from .loop import FLOOR_MIN_RUN_S, RealTimeLoop
 
     if args.rate_hz is None or not (10.0 <= args.rate_hz <= 20000.0):
         raise InputError(f"--rate-hz {args.rate_hz}: expected 10 .. 20000")
@@ -261,6 +302,10 @@ def cmd_run(args) -> int:
                                       allow_remote=args.allow_remote,
                                       allow_from=_allow_from(args.allow_from))
         duration = args.duration if args.duration is not None else length
+        floor_s = None
+        if args.floor == "on" or (args.floor == "auto" and duration is not None
+                                  and duration >= FLOOR_MIN_RUN_S):
+            floor_s = float(duration) if duration else FLOOR_MIN_RUN_S
         loop = RealTimeLoop(source, machine, drive=drive, cueing=args.cueing,
                             controller=args.controller, rate_hz=args.rate_hz,
                             watchdog_s=args.watchdog_s, park_after_s=args.park_after_s,
@@ -274,7 +319,8 @@ def cmd_run(args) -> int:
                             supervisor_config=SupervisorConfig(
                                 drive_timeout_s=args.drive_timeout_ms * 1e-3),
                             clock=MonotonicClock(1.0 / args.rate_hz,
-                                                 spin_s=args.spin_us * 1e-6))
+                                                 spin_s=args.spin_us * 1e-6),
+                            affinity=args.affinity, sched=args.sched, floor_s=floor_s)
         report = loop.run(duration)
     finally:
         drive.close()
@@ -302,6 +348,9 @@ def cmd_run(args) -> int:
               f"{out['tick_us']['max']:.0f} µs; packets {pk['received']} received, "
               f"{pk['accepted']} accepted, rejected {pk['rejected'] or 'none'}"
               + (f"; log {args.log}" if args.log else ""))
+        print(_realtime_line(out))
+        if "floor" in out:
+            print(_floor_line(out["floor"]))
     return 0 if out["final_state"] == "parked" else 1
 
 

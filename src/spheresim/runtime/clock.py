@@ -29,7 +29,7 @@ from typing import Protocol, runtime_checkable
 
 from ..errors import InputError
 
-__all__ = ["Clock", "FakeClock", "MonotonicClock"]
+__all__ = ["Clock", "FakeClock", "MonotonicClock", "measure_floor"]
 
 
 @runtime_checkable
@@ -93,6 +93,7 @@ class MonotonicClock:
         if not (isinstance(max_lag_s, (int, float)) and max_lag_s > 0):
             raise InputError(f"max_lag_s = {max_lag_s!r}; expected a positive number of seconds")
         self._period_ns = int(round(self.period_s * 1e9))
+        self.spin_s = float(spin_s)
         self._spin_ns = int(spin_s * 1e9)
         self._max_lag_ns = int(max_lag_s * 1e9)
         self.t0_ns: int | None = None
@@ -180,3 +181,25 @@ class FakeClock:
         """Wait for the next tick's deadline; return its scheduled time (s)."""
         self._k += 1
         return self._k * self.period_s
+
+
+def measure_floor(duration_s: float, period_s: float) -> dict:
+    """The missed deadlines of an *empty* busy-waiting paced loop: the floor this machine gives
+    any loop at ``period_s`` right now (other processes, the hypervisor), to read a run's own
+    misses against.
+
+    Runs ``round(duration_s / period_s)`` ticks of a :class:`MonotonicClock` spinning through
+    the whole period with no work (as the loop's default pacing).
+
+    Returns
+    -------
+    dict
+        ``ticks``, ``missed`` (count), ``missed_fraction``, ``late_max_us``, ``skipped``.
+    """
+    n = max(1, int(round(float(duration_s) / float(period_s))))
+    clock = MonotonicClock(period_s, spin_s=period_s)
+    clock.start()
+    for _ in range(n):
+        clock.wait_next()
+    return {"ticks": n, "missed": int(clock.missed), "missed_fraction": clock.missed / n,
+            "late_max_us": round(clock.max_late_ns * 1e-3, 1), "skipped": int(clock.skipped)}

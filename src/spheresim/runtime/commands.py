@@ -192,6 +192,11 @@ class CommandPort:
         self.applied = 0
         self._closed = False
 
+    @property
+    def helper_ids(self) -> list[int]:
+        """The reader's process id (kept off the loop's core)."""
+        return [self._proc.pid]
+
     # -- the loop's side -------------------------------------------------------------------------
     def poll(self) -> int:
         """Apply what the reader forwarded since the last call (never blocks; ESTOPs first).

@@ -90,6 +90,11 @@ class FrontWorker:
         parent.recv()
         self.alive = True
 
+    @property
+    def pid(self) -> int:
+        """The worker's process id (0 before :meth:`start`)."""
+        return int(self._proc.pid) if self._proc is not None and self._proc.pid else 0
+
     def reset(self, epoch: int, sample, anchor_q: np.ndarray) -> None:
         """Ask the worker to restart on ``sample`` nearest ``anchor_q`` (rad)."""
         self._send(("reset", epoch, sample, np.asarray(anchor_q, dtype=float)))

@@ -52,6 +52,7 @@ import numpy as np
 from ..control.shaping import AxisLimits
 from ..cueing import CUEING_MODES
 from ..pipeline.front import FrontEnd
+from .rtcore import segment_point
 
 if TYPE_CHECKING:  # front_worker imports this module
     from .front_worker import FrontWorker
@@ -73,6 +74,11 @@ class CheckedSample:
     euler_rad: np.ndarray
     omega_body_rad_s: np.ndarray
     specific_force_body_m_s2: np.ndarray | None
+
+
+def _segment(dt: float, q0, qd0, qdd) -> tuple[float, np.ndarray]:
+    """A shaped segment as the playback keeps it: ``(dt, [q0, qd0, qdd])`` ((3, 3) array)."""
+    return float(dt), np.array([q0, qd0, qdd], dtype=float)
 
 
 class _Reject(Exception):
@@ -279,8 +285,11 @@ class LiveChain:
         self.last_arrival_s: float | None = None
         self.q_target = np.full(3, np.nan)
         self.speed = 1.0
+        # Segments (dt, (3, 3) array of start angle, start rate, acceleration), the one played
+        # and the ones queued after it.
         self._queue: deque = deque()
-        self._cur: tuple | None = None
+        self._cur: tuple[float, np.ndarray] | None = None
+        self._ref = np.zeros((3, 3))
         self._tau = 0.0
         self._t_prev: float | None = None
         self._dts: deque = deque(maxlen=15)
@@ -362,7 +371,7 @@ class LiveChain:
 
     def _queue_segment(self, q_t: np.ndarray, dt: float) -> None:
         backlog = self.backlog()
-        self._queue.append(self.front.shape(q_t, dt))
+        self._queue.append(_segment(*self.front.shape(q_t, dt)))
         self.q_target = q_t
         self.speed = min(1.1, max(0.9, 1.0 + (backlog - self.margin_s) / self._speed_tc))
 
@@ -379,7 +388,7 @@ class LiveChain:
             self.worker.reset(self.epoch + 1, self.last_sample, anchor)
         # Pre-roll: hold still for one sample interval plus the margin, so the next sample's
         # segment is queued before the playback needs it.
-        self._cur = (self.nominal_dt + self.margin_s, q_t, np.zeros(3), np.zeros(3))
+        self._cur = _segment(self.nominal_dt + self.margin_s, q_t, np.zeros(3), np.zeros(3))
         self._tau = 0.0
         self.speed = 1.0
         self.epoch += 1
@@ -388,6 +397,12 @@ class LiveChain:
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Advance the playback to loop time ``t`` and return ``(q, qd, qdd)`` (call once per
         tick, after :meth:`accept`)."""
+        ref = self.reference_into(t)
+        return ref[0].copy(), ref[1].copy(), ref[2].copy()
+
+    def reference_into(self, t: float) -> np.ndarray:
+        """:meth:`reference` into the chain's own (3, 3) buffer (rows angle, rate,
+        acceleration), valid until the next call: for the tick."""
         if self._cur is None:
             raise RuntimeError("LiveChain.reference before any sample")
         dtl = 0.0 if self._t_prev is None else max(0.0, t - self._t_prev)
@@ -399,11 +414,10 @@ class LiveChain:
             if self._queue:
                 self._cur = self._queue.popleft()
             else:  # starved: hold the last target, braking onto it within the shaping limits
-                self._cur = self.front.hold(self.nominal_dt)
+                self._cur = _segment(*self.front.hold(self.nominal_dt))
                 self.hold_steps += 1
-        _, q0, v0, a = self._cur
-        tau = self._tau
-        return q0 + v0 * tau + 0.5 * a * tau * tau, r * (v0 + a * tau), (r * r) * a
+        segment_point(self._cur[1], self._tau, r, self._ref)
+        return self._ref
 
     def restart_playback_clock(self, t: float) -> None:
         """Make the next :meth:`reference` call advance from ``t`` (after a pause)."""

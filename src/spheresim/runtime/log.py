@@ -1,11 +1,15 @@
 """Run logs: one CSV row per tick, and an event log of JSON lines beside it.
 
-The real-time thread only appends tuples to a ``collections.deque`` (one atomic append, no lock,
-never blocking: when ``max_queue`` items wait, the row is dropped and counted). A sender thread
-takes them every 10 ms and pipes them, pickled, to a writer *process*
-(:mod:`~spheresim.runtime._log_writer`) that formats and writes them and flushes both files
-after every batch: formatting 1000 CSV rows a second in the real-time process held its
-interpreter lock often enough to double the missed deadlines at 1 kHz (measured). A crash of
+The real-time thread writes each tick row into a preallocated ring buffer of float64 rows, one
+column per entry of :data:`COLUMNS` (its width comes from the column definitions; the string
+columns ``state`` and ``mode`` hold their index in :data:`~.states.STATES` and
+:data:`~.states.MODES`): the compiled :func:`~.rtcore.write_row` fills it, nothing is allocated
+and nothing blocks (when ``max_queue`` rows wait, the row is dropped and counted). Events (rare)
+go to a ``collections.deque``. A sender thread takes both every 10 ms and pipes them to a writer
+*process* (:mod:`~spheresim.runtime._log_writer`): the rows as one block of raw float64 bytes,
+which the writer decodes, formats and writes, flushing both files after every batch: formatting
+1000 CSV rows a second in the real-time process held its interpreter lock often enough to double
+the missed deadlines at 1 kHz (measured). A crash of
 the real-time process loses only what it had not sent (~10-20 ms): the writer sees the pipe end
 and writes the rest. It ``fsync``\\ s every ``fsync_interval_s`` against a power loss.
 
@@ -42,7 +46,10 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["COLUMNS", "LogData", "RunLog", "events_path_for", "read_log"]
+from .states import MODES, STATES
+
+__all__ = ["COLUMNS", "ROW_GROUPS", "ROW_WIDTH", "STRING_COLUMNS", "LogData", "RunLog",
+           "decode_rows", "encode_row", "events_path_for", "read_log"]
 
 #: Columns of the tick log, in order.
 COLUMNS: tuple[str, ...] = (
@@ -57,9 +64,70 @@ COLUMNS: tuple[str, ...] = (
     "v_outer_V", "v_middle_V", "v_inner_V",
     "tick_us", "drive_ok", "fault_latched",
 )
-_STRING_COLUMNS = ("state", "mode")
-_FORMAT = "%.6f,%s,%s," + ",".join(["%.10g"] * (len(COLUMNS) - 3)) + "\n"
+#: The string columns and the names their codes index.
+STRING_COLUMNS: dict[str, tuple[str, ...]] = {"state": STATES, "mode": MODES}
+_STRING_COLUMNS = tuple(STRING_COLUMNS)
+#: Width of a tick row (float64 entries): one per column.
+ROW_WIDTH = len(COLUMNS)
+_INDEX = {name: k for k, name in enumerate(COLUMNS)}
+
+
+def _group(first: str, names: tuple[str, ...] = ()) -> int:
+    """The column of ``first``, checking that ``names`` follow it in order."""
+    k = _INDEX[first]
+    if tuple(COLUMNS[k:k + len(names)]) != names:
+        raise RuntimeError(f"log columns: {names} do not follow each other in COLUMNS")
+    return k
+
+
+def _axes(fmt: str) -> tuple[str, ...]:
+    return tuple(fmt.format(a) for a in ("theta", "psi", "phi"))
+
+
+#: First column of each group :func:`~.rtcore.write_row` fills, found by name in
+#: :data:`COLUMNS` (so a column added anywhere moves them along).
+ROW_GROUPS = np.array([
+    _group("t_s"), _group("state"), _group("mode"),
+    _group("source_t_s", ("source_t_s", "source_roll_deg", "source_pitch_deg",
+                          "source_heading_deg")),
+    _group("theta_target_rad", _axes("{}_target_rad")),
+    _group("theta_ref_rad", _axes("{}_ref_rad")),
+    _group("theta_dot_ref_rad_s", _axes("{}_dot_ref_rad_s")),
+    _group("theta_ddot_ref_rad_s2", _axes("{}_ddot_ref_rad_s2")),
+    _group("theta_rad", _axes("{}_rad") + _axes("{}_dot_rad_s")
+           + ("i_outer_A", "i_middle_A", "i_inner_A")),
+    _group("v_outer_V", ("v_outer_V", "v_middle_V", "v_inner_V")),
+    _group("tick_us"), _group("drive_ok"), _group("fault_latched"),
+], dtype=np.int64)
+ROW_GROUPS.setflags(write=False)
+_FORMAT = ",".join("%s" if c in STRING_COLUMNS else "%.6f" if c == "t_s" else "%.10g"
+                   for c in COLUMNS) + "\n"
 _STOP = object()
+
+
+def encode_row(values) -> np.ndarray:
+    """A row given as values in the order of :data:`COLUMNS` (strings for ``state`` and
+    ``mode``) as the ring's (ROW_WIDTH,) float64 row."""
+    if len(values) != ROW_WIDTH:
+        raise ValueError(f"a log row has {ROW_WIDTH} values ({len(values)} given)")
+    row = np.empty(ROW_WIDTH)
+    for k, (name, v) in enumerate(zip(COLUMNS, values, strict=True)):
+        table = STRING_COLUMNS.get(name)
+        row[k] = table.index(v) if table is not None else float(v)
+    return row
+
+
+def decode_rows(block: np.ndarray) -> dict[str, np.ndarray]:
+    """Rows of the ring (n, ROW_WIDTH) as columns: floats, and the names for the string
+    columns."""
+    out: dict[str, np.ndarray] = {}
+    for k, name in enumerate(COLUMNS):
+        table = STRING_COLUMNS.get(name)
+        if table is None:
+            out[name] = np.array(block[:, k], dtype=float)
+        else:
+            out[name] = np.array([table[int(c)] for c in block[:, k]], dtype=object)
+    return out
 
 
 def events_path_for(path: str | Path) -> Path:
@@ -99,12 +167,13 @@ class RunLog:
     fsync_interval_s : float or None
         Time between ``os.fsync`` calls of the writer (s), None for never.
     max_queue : int
-        Items the queue holds before dropping.
+        Rows the ring holds (and events the event queue holds) before dropping.
 
     Attributes
     ----------
     rows, events, dropped : int
-        Rows and events handed to the writer, items dropped because the queue was full.
+        Rows and events handed to the writer, items dropped because the ring or the queue was
+        full.
     error : str or None
         Why writing stopped early (the writer process died, ...).
     """
@@ -118,12 +187,16 @@ class RunLog:
         self.fsync_interval_s = fsync_interval_s
         self._q: collections.deque = collections.deque()
         self._max_queue = int(max_queue)
+        # The ring of tick rows: written at _w, sent from _r (counts; the slot is count % n).
+        self._ring = np.full((max(1, self._max_queue), ROW_WIDTH), np.nan)
+        self._w = self._r = 0
         with open(self.path, "w", newline="") as fh:
             fh.write(",".join(COLUMNS) + "\n")
         open(self.events_path, "w").close()
         self._proc = subprocess.Popen(
             [sys.executable, str(Path(__file__).with_name("_log_writer.py")), str(self.path),
-             str(self.events_path), str(fsync_interval_s or 0.0), _FORMAT],
+             str(self.events_path), str(fsync_interval_s or 0.0), _FORMAT,
+             json.dumps({str(_INDEX[c]): list(t) for c, t in STRING_COLUMNS.items()})],
             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, close_fds=True)
         assert self._proc.stdin is not None, "stdin=PIPE gives a pipe"
         self._pipe = self._proc.stdin
@@ -132,6 +205,11 @@ class RunLog:
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="run-log-sender", daemon=True)
         self._thread.start()
+
+    @property
+    def helper_ids(self) -> list[int]:
+        """The writer's process id and the sender thread's id (kept off the loop's core)."""
+        return [self._proc.pid, self._thread.native_id or 0]
 
     @property
     def alive(self) -> bool:
@@ -146,8 +224,20 @@ class RunLog:
             self._q.append(item)
 
     def row(self, values: tuple) -> None:
-        """Queue one tick row: a tuple in the order of :data:`COLUMNS`."""
-        self._put(values)
+        """Queue one tick row given as values in the order of :data:`COLUMNS` (the slow path,
+        for tools and tests: the loop uses :meth:`put`)."""
+        self.put(encode_row(values))
+
+    def put(self, row: np.ndarray) -> None:
+        """Queue one tick row already encoded ((ROW_WIDTH,) float64, :func:`encode_row`):
+        copied into the ring, or dropped and counted when the ring is full."""
+        w = self._w
+        n = self._ring.shape[0]
+        if w - self._r >= n:
+            self.dropped += 1
+            return
+        self._ring[w % n] = row
+        self._w = w + 1
 
     def event(self, t: float, kind: str, **fields) -> None:
         """Queue one event."""
@@ -163,9 +253,13 @@ class RunLog:
         stop = False
         try:
             while not stop:
-                if not q:
-                    time.sleep(self.send_interval_s)
+                # Every interval, whatever waits: a sender looping on each new row would take
+                # the interpreter lock from the real-time thread a thousand times a second.
+                time.sleep(self.send_interval_s)
                 items: list = []
+                block = self._take_rows()
+                if block is not None:
+                    items.append(block)
                 while q and len(items) < 5000:
                     it = q.popleft()
                     if it is _STOP:
@@ -175,9 +269,10 @@ class RunLog:
                         # into JSON (the writer imports no numpy).
                         items.append(json.dumps(_clean(it), default=_json_default) + "\n")
                         self.events += 1
-                    else:
-                        items.append(tuple(it))
-                        self.rows += 1
+                if stop:  # rows queued before the stop
+                    block = self._take_rows()
+                    if block is not None:
+                        items.append(block)
                 if items:
                     data = pickle.dumps(items, protocol=pickle.HIGHEST_PROTOCOL)
                     pipe.write(struct.pack("<I", len(data)) + data)
@@ -189,6 +284,21 @@ class RunLog:
                 pipe.close()
             except Exception:
                 pass
+
+    def _take_rows(self) -> bytes | None:
+        """The rows written since the last call, as raw float64 bytes (sender thread)."""
+        w, r = self._w, self._r
+        if w == r:
+            return None
+        n = self._ring.shape[0]
+        a, b = r % n, w % n
+        if a < b:
+            data = self._ring[a:b].tobytes()
+        else:  # wrapped (or exactly full)
+            data = self._ring[a:].tobytes() + self._ring[:b].tobytes()
+        self._r = w  # after the copy: the loop never overwrites rows not yet taken
+        self.rows += w - r
+        return data
 
     def close(self, timeout_s: float = 10.0) -> None:
         """Send everything queued, let the writer write, flush and ``fsync`` it (idempotent)."""

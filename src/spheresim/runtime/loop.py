@@ -33,7 +33,6 @@ braking and logging until every measured rate is below ``standstill_rate_rad_s``
 from __future__ import annotations
 
 import dataclasses
-import gc
 import math
 import sys
 import time
@@ -48,12 +47,15 @@ from ..control.compiled import CompiledController
 from ..control.factory import CONTROLLERS, make_controller
 from ..errors import InputError
 from ..model.machine import Machine, load_machine
+from . import rtcore
 from ._blas import blas_single_thread
-from .clock import FakeClock, MonotonicClock
+from .clock import FakeClock, MonotonicClock, measure_floor
 from .commands import CommandPort, KeyboardCommands, check_token, new_token
 from .drives import Drive, DriveFeedback, SimDrive
 from .live_chain import CUEING_MODES, LiveChain, SampleGate
-from .log import COLUMNS, RunLog
+from .log import COLUMNS, ROW_GROUPS, ROW_WIDTH, RunLog, decode_rows
+from .rtenv import RealTimeEnvironment, sleeping_pacing
+from .states import MODES, STATES
 from .supervisor import Supervisor, SupervisorConfig, SupervisorOutput
 
 if TYPE_CHECKING:  # imported where it is started (only a real-time run needs its process)
@@ -64,6 +66,10 @@ __all__ = ["RealTimeLoop", "RunReport"]
 _HIST_BINS = 50_000  # 1 µs bins of the tick compute time; the last bin holds the rest
 _MAX_EXCEPTION_EVENTS = 20
 _SOURCE_EVENTS_PER_S = 100  # source events (rejections) logged per second at most
+_STATE_CODE = {name: float(k) for k, name in enumerate(STATES)}
+_MODE_CODE = {name: float(k) for k, name in enumerate(MODES)}
+#: Runs at least this long measure the floor (an empty paced loop) before and after by default.
+FLOOR_MIN_RUN_S = 10.0
 
 
 @dataclass
@@ -104,6 +110,20 @@ class RunReport:
                "final_state": self.final_state}
         out.update(self.details)
         return out
+
+
+def _floor_summary(floor: dict, missed: int, ticks: int) -> dict:
+    """The floor measurements beside the run's own miss fraction."""
+    runs = [floor[k] for k in ("before", "after") if k in floor]
+    n = sum(f["ticks"] for f in runs)
+    frac = sum(f["missed"] for f in runs) / n if n else 0.0
+    run_frac = missed / ticks if ticks else 0.0
+    out = dict(floor)
+    out["missed_fraction"] = frac
+    out["run_missed_fraction"] = run_frac
+    # The goal of issue 11 on a shared machine: at most 1.5x the floor's misses.
+    out["run_over_floor"] = round(run_frac / frac, 3) if frac > 0 else None
+    return out
 
 
 def _percentiles(hist: np.ndarray, n: int) -> tuple[float, float]:
@@ -161,9 +181,21 @@ class RealTimeLoop:
     record : bool
         Keep every log row in memory (:meth:`history`), for tests.
     realtime_tweaks : bool
-        While a real clock runs: freeze the garbage collector's existing objects and shorten
-        the interpreter's thread switch interval to 0.2 ms (so the writer thread cannot hold
-        the interpreter lock for the default 5 ms at a deadline). Restored afterwards.
+        While a real clock runs: freeze the garbage collector's existing objects and disable
+        it, pin the loop and its helpers to cores and choose the scheduling policy
+        (``affinity``, ``sched``; :mod:`~spheresim.runtime.rtenv`), and shorten the
+        interpreter's thread switch interval to 0.2 ms (so the writer thread cannot hold the
+        interpreter lock for the default 5 ms at a deadline). Restored afterwards.
+    affinity : str
+        ``auto`` (the loop on one core, its helpers on the others, where there are two) or
+        ``off``.
+    sched : str
+        ``auto`` (SCHED_FIFO where permitted and the clock sleeps between ticks), ``fifo`` or
+        ``other`` (:mod:`~spheresim.runtime.rtenv`).
+    floor_s : float or None
+        With a real clock, measure an empty busy-waiting paced loop for this long just before
+        and just after the run (:func:`~.clock.measure_floor`; the report's ``floor``); None:
+        none.
     compiled_controller : bool
         Run the controller as :class:`~spheresim.control.compiled.CompiledController` (the same law,
         compiled; default) instead of the Python block.
@@ -182,7 +214,8 @@ class RealTimeLoop:
                  keyboard=None, record: bool = False, realtime_tweaks: bool = True,
                  compiled_controller: bool = True, machine_spec: str | None = None,
                  command_token: str | None = None, announce=None,
-                 front_worker: bool | None = None) -> None:
+                 front_worker: bool | None = None, affinity: str = "auto",
+                 sched: str = "auto", floor_s: float | None = None) -> None:
         if not hasattr(source, "poll"):
             raise InputError(f"source: expected a live source with poll(now_s), got "
                              f"{type(source).__name__}")
@@ -227,6 +260,16 @@ class RealTimeLoop:
         self.keyboard = keyboard
         self.record = bool(record)
         self.realtime_tweaks = bool(realtime_tweaks)
+        spin_s = getattr(self.clock, "spin_s", 0.0)
+        self._sleeping = sleeping_pacing(period_s=self.h, spin_s=spin_s)
+        # Checks the choices now (a bad one is an InputError before anything starts).
+        RealTimeEnvironment(affinity=affinity, sched=sched, sleeping=self._sleeping)
+        self.affinity, self.sched = affinity, sched
+        if floor_s is not None and not (isinstance(floor_s, (int, float)) and
+                                        math.isfinite(floor_s) and 0 < floor_s <= 3600):
+            raise InputError(f"floor_s = {floor_s!r}; expected a duration in (0, 3600] s or "
+                             "None")
+        self.floor_s = floor_s
         self._front_worker = front_worker
         self._worker: FrontWorker | None = None
         self.supervisor = Supervisor(self.machine, period_s=self.h, config=self.config)
@@ -236,7 +279,7 @@ class RealTimeLoop:
         self.ctl, _ = make_controller(controller, self.machine, dt_s=self.h, digital=True)
         if compiled_controller:
             self.ctl = CompiledController(self.ctl)
-        self._rows: list[tuple] = []
+        self._rows: list[np.ndarray] = []
         self._quit = False
         self.port: CommandPort | None = None
         self.log: RunLog | None = None
@@ -247,6 +290,14 @@ class RealTimeLoop:
         self.report: RunReport | None = None
         self._v_last = np.zeros(3)
         self._pending: tuple | None = None
+        self._zeros = np.zeros(3)
+        self._zeros.setflags(write=False)
+        # The tick's log row, written in place by the compiled rtcore.write_row.
+        self._rowbuf = np.full((1, ROW_WIDTH), np.nan)
+        self._src = np.full(4, np.nan)  # the last sample's (t, roll, pitch, heading in deg)
+        self._src_of: Any = None
+        self._nan3 = np.full(3, np.nan)
+        self._nan3.setflags(write=False)
         self._chain_errors = 0
         self._relock = False
         self._src_ev_window = -math.inf
@@ -307,7 +358,7 @@ class RealTimeLoop:
         self._exceptions["tick"] = self._exceptions.get("tick", 0) + 1
         self._event(t, "exception", block="tick", error=repr(exc)[:300])
         self.supervisor.estop(f"internal error: {exc!r}"[:200])
-        self._v_last = np.zeros(3)
+        self._v_last[:] = 0.0
         try:
             self.drive.brake()
         except Exception:
@@ -426,7 +477,8 @@ class RealTimeLoop:
         live = None
         if chain.has_target:
             try:
-                live = chain.reference(t)
+                ref = chain.reference_into(t)
+                live = (ref[0], ref[1], ref[2])
             except Exception as exc:
                 self._block_error(t, "live chain", exc)
         try:
@@ -444,13 +496,14 @@ class RealTimeLoop:
             out = None
         if port is not None:
             port.step_done(sup.state)  # replies to commands show the state after them
-        v_raw = np.zeros(3)
+        v_raw = self._zeros
         if out is not None and out.active:
             try:
-                v_raw = np.asarray(self.ctl.step(t, sup.feedback_state,
+                v_raw = np.asarray(self.ctl.step(t, sup.feedback_buffer,
                                                  Reference(q=out.q, qd=out.qd, qdd=out.qdd),
                                                  self.h), dtype=float).reshape(3)
-                if not np.all(np.isfinite(v_raw)):
+                if not (math.isfinite(v_raw[0]) and math.isfinite(v_raw[1])
+                        and math.isfinite(v_raw[2])):
                     raise FloatingPointError(f"non-finite command {v_raw.tolist()}")
             except Exception as exc:
                 # Hold the last command for this tick (as the drive's zero-order hold would):
@@ -458,13 +511,13 @@ class RealTimeLoop:
                 v_raw = self._v_last.copy()
                 self._block_error(t, "controller", exc)
         try:
-            v = sup.limit_command(v_raw, out) if out is not None else np.zeros(3)
+            v = sup.limit_command(v_raw, out) if out is not None else self._zeros
         except Exception as exc:
-            v = np.zeros(3)
+            v = self._zeros
             self._block_error(t, "command limiter", exc)
         if sup.estop_requested or sup.state in ("estop", "idle") or out is None \
                 or not out.active:
-            v = np.zeros(3)
+            v = self._zeros
             brake = True
         else:
             brake = False
@@ -477,30 +530,36 @@ class RealTimeLoop:
             self._exceptions["drive"] = self._exceptions.get("drive", 0) + 1
             self._event(t, "exception", block="drive", error=repr(exc)[:300])
             sup.estop(f"drive write failed: {exc!r}"[:200])
-        self._v_last = v
+        self._v_last[:] = v
         self._out_last = out
         self._fb_last = fb
 
-    def _row(self, t: float, tick_us: float) -> tuple:
+    def _row(self, t: float, tick_us: float) -> np.ndarray:
+        """This tick's log row ((ROW_WIDTH,) float64 in the loop's own buffer, valid until the
+        next tick; :data:`~.log.COLUMNS`, the strings as codes)."""
         sup, chain = self.supervisor, self.chain
         s = chain.last_sample
-        if s is not None:
-            eul = s.euler_rad
-            src = (s.t_s, math.degrees(eul[0]), math.degrees(eul[1]), math.degrees(eul[2]))
-        else:
-            src = (math.nan, math.nan, math.nan, math.nan)
+        if s is not self._src_of:  # a new sample (100 Hz): its attitude in degrees
+            self._src_of = s
+            if s is not None:
+                eul = s.euler_rad
+                self._src[:] = (s.t_s, math.degrees(eul[0]), math.degrees(eul[1]),
+                                math.degrees(eul[2]))
+            else:
+                self._src[:] = math.nan
         out = self._out_last
         if out is not None:
-            ref = out.q.tolist() + out.qd.tolist() + out.qdd.tolist()
-            mode = out.mode
+            q, qd, qdd, mode = out.q, out.qd, out.qdd, out.mode
         else:
-            ref = [math.nan] * 9
+            q = qd = qdd = self._nan3
             mode = "off"
-        x = sup.feedback_state.tolist()
         fb = self._fb_last
-        ok = 1.0 if (fb is not None and fb.ok) else 0.0
-        return (t, sup.state, mode, *src, *chain.q_target.tolist(), *ref, *x,
-                *self._v_last.tolist(), tick_us, ok, 0.0 if sup.fault_latched is None else 1.0)
+        rtcore.write_row(self._rowbuf, 0, ROW_GROUPS, t, _STATE_CODE[sup.state],
+                         _MODE_CODE[mode], self._src, chain.q_target, q, qd, qdd,
+                         sup.feedback_buffer, self._v_last, tick_us,
+                         1.0 if (fb is not None and fb.ok) else 0.0,
+                         0.0 if sup.fault_latched is None else 1.0)
+        return self._rowbuf[0]
 
     # -- the end of an e-stop --------------------------------------------------------------------
     def _watch_start(self, t: float) -> float:
@@ -552,12 +611,18 @@ class RealTimeLoop:
         for _ in range(3):
             self.ctl.step(0.0, x, ref, self.h)
         self.ctl.reset()
-        self.supervisor.command_limiter.limit(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
-        g = self.supervisor.guard
+        sup = self.supervisor
+        sup.command_limiter.limit(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+        g = sup.guard
         g.step(np.zeros(3), np.zeros(3), np.zeros(3))
         g.reset(np.zeros(3))
-        self.supervisor.command_limiter.counts = {k: 0 for k in
-                                                  self.supervisor.command_limiter.counts}
+        sup.command_limiter.reset_counts()
+        x = np.zeros(9)
+        rtcore.take_feedback(x[0:3], x[3:6], x[6:9], np.zeros(9))
+        rtcore.measured_check(sup.trip, x, x[0:3], 1.0, True)
+        rtcore.at_home(x, x[0:3], 1.0, 1.0)
+        rtcore.segment_point(np.zeros((3, 3)), 0.0, 1.0, np.zeros((3, 3)))
+        self._row(0.0, 0.0)
 
     def run(self, duration_s: float | None = None, *, max_end_s: float = 600.0) -> RunReport:
         """Run until ``duration_s`` (s of loop time; None: until ``quit``), then park.
@@ -637,12 +702,19 @@ class RealTimeLoop:
         ticks = 0
         end_at: float | None = None
         watch_since: float | None = None
+        env = None
+        floor: dict = {}
         if tweaks:
-            gc.collect()
-            gc.freeze()
+            env = RealTimeEnvironment(affinity=self.affinity, sched=self.sched,
+                                      sleeping=self._sleeping)
+            for helper in self._helpers():
+                env.add_helper(helper)
+            env.__enter__()  # left in the finally below, whatever happens
             sys.setswitchinterval(2e-4)
         interrupts = 0
         try:
+            if real and self.floor_s is not None:
+                floor["before"] = measure_floor(self.floor_s, self.h)
             wall0 = time.perf_counter()  # after gc.collect(), which takes long in a big process
             clock.start()
             sup.start("run start")
@@ -667,14 +739,15 @@ class RealTimeLoop:
                     hist[min(int(tick_us), _HIST_BINS - 1)] += 1
                     tick_max = max(tick_max, tick_us)
                     try:
-                        for ev in sup.pop_events():
-                            if self.log is not None:
-                                self.log.event_dict(ev)
+                        if sup.events:
+                            for ev in sup.pop_events():
+                                if self.log is not None:
+                                    self.log.event_dict(ev)
                         row = self._row(t, tick_us)
                         if self.log is not None:
-                            self.log.row(row)
+                            self.log.put(row)
                         if self.record:
-                            self._rows.append(row)
+                            self._rows.append(row.copy())
                     except Exception as exc:
                         self._block_error(t, "log", exc)
                     if watch_since is not None:
@@ -704,10 +777,19 @@ class RealTimeLoop:
                         sup.estop("Ctrl-C twice")
                         if interrupts > 2:
                             break
+            run_wall_s = time.perf_counter() - wall0
+            if real and self.floor_s is not None:
+                # The machine is parked (or in e-stop at standstill): brake the drive, as at
+                # the end of every run, before the empty loop runs without commanding it.
+                try:
+                    self.drive.brake()
+                except Exception:
+                    pass
+                floor["after"] = measure_floor(self.floor_s, self.h)
         finally:
-            if tweaks:
+            if env is not None:
                 sys.setswitchinterval(old_switch)
-                gc.unfreeze()
+                env.__exit__(None, None, None)
         p50, p99 = _percentiles(hist, ticks)
         src_stats = getattr(self.source, "stats", None)
         rejected: dict[str, int] = {}
@@ -726,7 +808,7 @@ class RealTimeLoop:
             else None
         details = {
             "duration_s": round(t, 6),
-            "wall_time_s": round(time.perf_counter() - wall0, 3),
+            "wall_time_s": round(run_wall_s, 3),
             "rate_hz": self.rate_hz,
             "clock": type(clock).__name__,
             "late_max_us": round(getattr(clock, "max_late_ns", 0) * 1e-3, 1),
@@ -744,6 +826,11 @@ class RealTimeLoop:
             "source_events_not_logged": self._src_ev_suppressed,
             "drive": self.drive.stats,
         }
+        details["realtime"] = (dict(env.report, switch_interval_s=2e-4) if env is not None else
+                               {"used": False, "why": "fake clock" if not real else
+                                "realtime_tweaks=False"})
+        if floor:
+            details["floor"] = _floor_summary(floor, int(clock.missed), ticks)
         if self._standstill_report is not None:
             details["standstill"] = dict(self._standstill_report)
         if self.port is not None:
@@ -763,13 +850,21 @@ class RealTimeLoop:
         self._event(t, "run_end", report=self.report.to_json())
         return self.report
 
+    def _helpers(self) -> list[int]:
+        """Process and thread ids of the loop's helpers (moved off its core)."""
+        ids: list[int] = []
+        w = self._worker
+        if w is not None and getattr(w, "_proc", None) is not None:
+            ids.append(w.pid)
+        if self.log is not None:
+            ids.extend(self.log.helper_ids)
+        if self.port is not None:
+            ids.extend(self.port.helper_ids)
+        return [i for i in ids if i]
+
     # -- results ---------------------------------------------------------------------------------
     def history(self) -> dict[str, np.ndarray]:
         """The recorded rows (``record=True``) as columns (:data:`~.log.COLUMNS`)."""
         if not self._rows:
             return {c: np.array([]) for c in COLUMNS}
-        cols = list(zip(*self._rows))
-        out = {}
-        for name, col in zip(COLUMNS, cols):
-            out[name] = np.array(col, dtype=object if name in ("state", "mode") else float)
-        return out
+        return decode_rows(np.array(self._rows))

@@ -246,14 +246,16 @@ def segment_point(seg: np.ndarray, tau: float, r: float, out: np.ndarray) -> Non
 
 @nb.njit(cache=True)
 def write_row(buf: np.ndarray, k: int, at: np.ndarray, t: float, state: float, mode: float,
-              src: np.ndarray, target: np.ndarray, ref: np.ndarray, x: np.ndarray,
-              v: np.ndarray, tick_us: float, drive_ok: float, fault: float) -> None:
+              src: np.ndarray, target: np.ndarray, ref_q: np.ndarray, ref_qd: np.ndarray,
+              ref_qdd: np.ndarray, x: np.ndarray, v: np.ndarray, tick_us: float,
+              drive_ok: float, fault: float) -> None:
     """Write one tick's log row into row ``k`` of the ring ``buf`` (rows, width).
 
     ``at`` (13,) int64 holds the first column of each group in the row (from the column
     definitions, :data:`~.log.ROW_GROUPS`): t, state code, mode code, the source's
-    (t, roll, pitch, heading) (4,), the joint targets (3,), the reference (3, 3) row by row,
-    the measured state (9,), the command (3,), tick_us, drive_ok, fault_latched. Every other
+    (t, roll, pitch, heading) (4,), the joint targets (3,), the reference angle, rate and
+    acceleration (3,) each, the measured state (9,), the command (3,), tick_us, drive_ok,
+    fault_latched. Every other
     column of the row is NaN (columns another block fills after this call).
     """
     row = buf[k]
@@ -266,9 +268,9 @@ def write_row(buf: np.ndarray, k: int, at: np.ndarray, t: float, state: float, m
         row[at[3] + j] = src[j]
     for j in range(3):
         row[at[4] + j] = target[j]
-        row[at[5] + j] = ref[0, j]
-        row[at[6] + j] = ref[1, j]
-        row[at[7] + j] = ref[2, j]
+        row[at[5] + j] = ref_q[j]
+        row[at[6] + j] = ref_qd[j]
+        row[at[7] + j] = ref_qdd[j]
         row[at[9] + j] = v[j]
     for j in range(9):
         row[at[8] + j] = x[j]

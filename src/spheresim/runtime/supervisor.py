@@ -72,12 +72,11 @@ from .drives import STATUS_ESTOP_INPUT, STATUS_FAULT
 from . import rtcore
 from .limits import CommandLimiter, ReferenceGuard, SafetyLimits, axis_limits
 from .paths import HomePath, KinematicLimits, PlanError, SoftStart
+from .states import MODES, STATES
 
-__all__ = ["COMMANDS", "STATES", "TRANSITIONS", "Supervisor", "SupervisorConfig",
+__all__ = ["COMMANDS", "MODES", "STATES", "TRANSITIONS", "Supervisor", "SupervisorConfig",
            "SupervisorOutput", "TransitionRefused"]
 
-STATES: tuple[str, ...] = ("idle", "homing", "ready", "engaged", "parking", "parked", "fault",
-                           "estop")
 
 #: The allowed transitions: state -> states it may go to. Anything else is refused.
 TRANSITIONS: dict[str, frozenset[str]] = {
