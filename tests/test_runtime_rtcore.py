@@ -339,3 +339,25 @@ def test_floor_counts_its_ticks():
     f = measure_floor(0.02, 1e-3)
     assert f["ticks"] == 20 and 0 <= f["missed"] <= f["ticks"]
     assert f["missed_fraction"] == f["missed"] / f["ticks"]
+
+
+@settings(max_examples=200, deadline=None)
+@given(roll=st.floats(-math.pi, math.pi), pitch=st.floats(-1.5, 1.5),
+       heading=st.floats(-math.pi, math.pi))
+def test_euler_defect_against_scipy_3_2_1(roll, pitch, heading):
+    from scipy.spatial.transform import Rotation
+
+    # Body to navigation frame, heading-pitch-roll about z, y', x'' (docs/DESIGN.md).
+    R = Rotation.from_euler("ZYX", [heading, pitch, roll]).as_matrix()
+    eul = np.array([roll, pitch, heading])
+    assert rtcore.euler_defect(R, eul) < 1e-12
+    off = eul + np.array([0.01, 0.0, 0.0])  # 0.01 rad of roll: a defect of that order
+    assert 0.005 < rtcore.euler_defect(R, off) < 0.02
+
+
+def test_all_finite_any_shape():
+    assert rtcore.all_finite(np.zeros(3)) and rtcore.all_finite(np.eye(3))
+    for bad in (np.nan, np.inf, -np.inf):
+        a = np.eye(3)
+        a[2, 1] = bad
+        assert not rtcore.all_finite(a)

@@ -78,7 +78,7 @@ _ORTHO_TOL = 1e-6
 
 
 @nb.njit(cache=True)
-def _rotation_defects(R):
+def rotation_defects(R):
     """``max |R^T R - I|`` and ``det R`` of a 3x3 matrix (compiled: this check runs on every
     sample of every flight)."""
     dev = 0.0
@@ -98,7 +98,7 @@ def _check_rotation(R: np.ndarray) -> np.ndarray:
         raise InputError(f"R_BI: expected a 3x3 rotation matrix, got shape {R.shape}")
     if not np.all(np.isfinite(R)):
         raise InputError("R_BI: expected finite values, got NaN or inf")
-    dev, det = _rotation_defects(R)
+    dev, det = rotation_defects(R)
     if dev > _ORTHO_TOL or abs(det - 1.0) > _ORTHO_TOL:
         raise InputError(
             f"R_BI: expected a proper rotation matrix (orthonormal, det = +1, within "

@@ -219,9 +219,10 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
                    help="holding for this long more -> park (s)")
     p.add_argument("--spin-us", type=float,
                    help="busy-wait this long before each deadline instead of sleeping (µs, "
-                        "0 .. one period; default one period: never sleep, which keeps the "
-                        "core and its caches and halves the tick time on a virtual machine, "
-                        "at the price of one busy core)")
+                        "0 .. one period; default: 200 µs with SCHED_FIFO where permitted "
+                        "(--sched auto or fifo), else one period: never sleep, which keeps "
+                        "the core and its caches on a virtual machine, at the price of one "
+                        "busy core)")
     p.add_argument("--affinity", choices=list(AFFINITY_CHOICES), default="auto",
                    help="auto: the loop on one core and its helper processes on the others, "
                         "where there are two cores or more (default); off: as the system "
@@ -261,7 +262,10 @@ def cmd_run(args) -> int:
     if args.rate_hz is None or not (10.0 <= args.rate_hz <= 20000.0):
         raise InputError(f"--rate-hz {args.rate_hz}: expected 10 .. 20000")
     if args.spin_us is None:
-        args.spin_us = 1e6 / args.rate_hz
+        from .rtenv import default_spin_s
+
+        spin_s, _ = default_spin_s(period_s=1.0 / args.rate_hz, sched=args.sched)
+        args.spin_us = spin_s * 1e6
     if not 0.0 <= args.spin_us <= 1e6 / args.rate_hz:
         raise InputError(f"--spin-us {args.spin_us}: expected 0 .. one period "
                          f"({1e6 / args.rate_hz:g} us)")

@@ -51,8 +51,9 @@ import numpy as np
 
 from ..control.shaping import AxisLimits
 from ..cueing import CUEING_MODES
+from ..model.inverse_kinematics import rotation_defects
 from ..pipeline.front import FrontEnd
-from .rtcore import segment_point
+from .rtcore import all_finite, euler_defect, segment_point
 
 if TYPE_CHECKING:  # front_worker imports this module
     from .front_worker import FrontWorker
@@ -94,18 +95,9 @@ def _array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
         raise _Reject("not_a_sample", f"{name} is not numeric: {type(value).__name__}") from None
     if a.shape != shape:
         raise _Reject("bad_shape", f"{name} has shape {a.shape}, expected {shape}")
-    if not np.all(np.isfinite(a)):
+    if not all_finite(a):
         raise _Reject("non_finite", f"{name} holds NaN/inf")
     return a
-
-
-def _euler321(roll: float, pitch: float, heading: float) -> np.ndarray:
-    cf, sf = math.cos(roll), math.sin(roll)
-    ct, st = math.cos(pitch), math.sin(pitch)
-    cp, sp = math.cos(heading), math.sin(heading)
-    return np.array([[ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp],
-                     [ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp],
-                     [-st, sf * ct, cf * ct]])
 
 
 def _rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
@@ -167,10 +159,11 @@ class SampleGate:
         if not math.isfinite(t):
             raise _Reject("non_finite", f"t_s = {t}")
         R = _array("R_nb", R_raw, (3, 3))
-        if (np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) < 0.0):
+        dev, det = rotation_defects(R)  # the inverse kinematics' own check, compiled
+        if dev > 1e-3 or det < 0.0:
             raise _Reject("bad_rotation", "R_nb is not a proper rotation")
         eul = _array("euler_rad", e_raw, (3,))
-        if np.abs(_euler321(*eul) - R).max() > 1e-3:
+        if euler_defect(R, eul) > 1e-3:
             raise _Reject("euler_mismatch", "euler_rad does not describe R_nb")
         w = _array("omega_body_rad_s", w_raw, (3,))
         if np.abs(w).max() > self.max_rate_rad_s:

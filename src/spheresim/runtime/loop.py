@@ -622,6 +622,9 @@ class RealTimeLoop:
         rtcore.measured_check(sup.trip, x, x[0:3], 1.0, True)
         rtcore.at_home(x, x[0:3], 1.0, 1.0)
         rtcore.segment_point(np.zeros((3, 3)), 0.0, 1.0, np.zeros((3, 3)))
+        rtcore.all_finite(np.zeros(3))  # the sample gate's laws (1-D and 2-D arrays)
+        rtcore.all_finite(np.eye(3))
+        rtcore.euler_defect(np.eye(3), np.zeros(3))
         self._row(0.0, 0.0)
 
     def run(self, duration_s: float | None = None, *, max_end_s: float = 600.0) -> RunReport:
@@ -714,7 +717,7 @@ class RealTimeLoop:
         interrupts = 0
         try:
             if real and self.floor_s is not None:
-                floor["before"] = measure_floor(self.floor_s, self.h)
+                floor["before"] = self._floor(env)
             wall0 = time.perf_counter()  # after gc.collect(), which takes long in a big process
             clock.start()
             sup.start("run start")
@@ -785,7 +788,7 @@ class RealTimeLoop:
                     self.drive.brake()
                 except Exception:
                     pass
-                floor["after"] = measure_floor(self.floor_s, self.h)
+                floor["after"] = self._floor(env)
         finally:
             if env is not None:
                 sys.setswitchinterval(old_switch)
@@ -849,6 +852,13 @@ class RealTimeLoop:
             details=details)
         self._event(t, "run_end", report=self.report.to_json())
         return self.report
+
+    def _floor(self, env: RealTimeEnvironment | None) -> dict:
+        """The empty busy-waiting loop, on the loop's core, never under SCHED_FIFO."""
+        if env is None:
+            return measure_floor(float(self.floor_s or 0.0), self.h)
+        with env.normal_policy():
+            return measure_floor(float(self.floor_s or 0.0), self.h)
 
     def _helpers(self) -> list[int]:
         """Process and thread ids of the loop's helpers (moved off its core)."""

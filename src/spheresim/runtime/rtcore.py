@@ -30,8 +30,8 @@ import numpy as np
 from ..control.shaping import axis_accel
 
 __all__ = ["CHECK_REASONS", "GUARD_FIELDS", "LIMITER_COUNTS", "LIMITER_FIELDS", "TRIP_FIELDS",
-           "at_home", "command_limit", "guard_step", "measured_check", "segment_point",
-           "take_feedback", "write_row"]
+           "all_finite", "at_home", "command_limit", "guard_step", "measured_check", "euler_defect",
+           "segment_point", "take_feedback", "write_row"]
 
 #: Rows of the reference guard's parameters: rate and acceleration limits, the angle limits
 #: shrunk by the stopping distance, the pass-through tolerances on angle and rate.
@@ -277,3 +277,28 @@ def write_row(buf: np.ndarray, k: int, at: np.ndarray, t: float, state: float, m
     row[at[10]] = tick_us
     row[at[11]] = drive_ok
     row[at[12]] = fault
+
+
+@nb.njit(cache=True)
+def all_finite(a: np.ndarray) -> bool:
+    """Whether every value of the contiguous array ``a`` (any shape) is finite."""
+    for v in a.ravel():
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+@nb.njit(cache=True)
+def euler_defect(R: np.ndarray, euler_rad: np.ndarray) -> float:
+    """The largest difference between ``R`` (3, 3) and the rotation of the Euler angles
+    ``(roll, pitch, heading)`` (rad) in the aerospace 3-2-1 sequence (docs/DESIGN.md)."""
+    cf, sf = math.cos(euler_rad[0]), math.sin(euler_rad[0])
+    ct, st = math.cos(euler_rad[1]), math.sin(euler_rad[1])
+    cp, sp = math.cos(euler_rad[2]), math.sin(euler_rad[2])
+    m = (ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp,
+         ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp,
+         -st, sf * ct, cf * ct)
+    e = 0.0
+    for k in range(9):
+        e = max(e, abs(m[k] - R[k // 3, k % 3]))
+    return e

@@ -22,13 +22,15 @@ restores; its :attr:`report` says what was used (the run report's ``realtime``).
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import os
 from dataclasses import dataclass, field
 
 from ..errors import InputError
 
-__all__ = ["AFFINITY_CHOICES", "SCHED_CHOICES", "RealTimeEnvironment", "sleeping_pacing"]
+__all__ = ["AFFINITY_CHOICES", "SCHED_CHOICES", "RealTimeEnvironment", "default_spin_s",
+           "fifo_permitted", "sleeping_pacing"]
 
 #: ``affinity`` choices: ``auto`` (pin where there are two cores or more), ``off``.
 AFFINITY_CHOICES: tuple[str, ...] = ("auto", "off")
@@ -153,6 +155,19 @@ class RealTimeEnvironment:
         return {"policy": "SCHED_FIFO", "priority": FIFO_PRIORITY,
                 "why": "permitted, sleeping pacing"}
 
+    @contextlib.contextmanager
+    def normal_policy(self):
+        """Inside the environment, run a block under the thread's normal policy (the floor's
+        empty loop busy-waits: never under SCHED_FIFO)."""
+        if self._policy is None:
+            yield
+            return
+        os.sched_setscheduler(0, self._policy[0], self._policy[1])
+        try:
+            yield
+        finally:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(FIFO_PRIORITY))
+
     def __exit__(self, *exc) -> None:
         if self._policy is not None:
             try:
@@ -182,3 +197,27 @@ def sleeping_pacing(*, period_s: float, spin_s: float) -> bool:
     """Whether pacing with a spin of ``spin_s`` before each deadline of a ``period_s`` clock
     counts as sleeping (SCHED_FIFO allowed): at most half the period is spun."""
     return spin_s <= 0.5 * period_s
+
+
+def fifo_permitted() -> bool:
+    """Whether this thread may take SCHED_FIFO (tried and undone at once)."""
+    if not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        old = (os.sched_getscheduler(0), os.sched_getparam(0))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(FIFO_PRIORITY))
+    except OSError:
+        return False
+    os.sched_setscheduler(0, old[0], old[1])
+    return True
+
+
+def default_spin_s(*, period_s: float, sched: str) -> tuple[float, str]:
+    """The pacing's spin before each deadline when none is asked, and why: where SCHED_FIFO is
+    wanted (``sched`` not ``other``) and permitted, sleep and spin the last 0.2 ms (at most a
+    fifth of the period) under SCHED_FIFO; else spin through the whole period (a sleeping
+    thread under SCHED_OTHER loses its core on a virtual machine, which doubled the tick
+    time, docs/runtime.md)."""
+    if sched != "other" and fifo_permitted():
+        return min(2e-4, 0.2 * period_s), "sleeping pacing under SCHED_FIFO (permitted)"
+    return period_s, "busy-waiting pacing (SCHED_FIFO not used or not permitted)"
