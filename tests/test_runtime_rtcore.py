@@ -361,3 +361,22 @@ def test_all_finite_any_shape():
         a = np.eye(3)
         a[2, 1] = bad
         assert not rtcore.all_finite(a)
+
+
+def test_the_worker_gets_the_sample_bit_for_bit():
+    from scipy.spatial.transform import Rotation
+
+    from spheresim.runtime.front_worker import pack_sample, unpack_sample
+    from spheresim.runtime.live_chain import CheckedSample
+
+    R = Rotation.from_euler("ZYX", [0.3, -0.2, 1.1]).as_matrix()
+    for f in (np.array([0.1, -9.81, 1e-300]), None):
+        s = CheckedSample(12.345678901234, R, np.array([1.1, -0.2, 0.3]),
+                          np.array([1e-9, 2.5, -3.0]), f)
+        back = unpack_sample(pack_sample(s))
+        assert back.t_s == s.t_s and np.array_equal(back.R_nb, s.R_nb)
+        assert np.array_equal(back.euler_rad, s.euler_rad)
+        assert np.array_equal(back.omega_body_rad_s, s.omega_body_rad_s)
+        assert (back.specific_force_body_m_s2 is None) == (f is None)
+        if f is not None:
+            assert np.array_equal(back.specific_force_body_m_s2, f)

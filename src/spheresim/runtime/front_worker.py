@@ -18,12 +18,36 @@ holds and parks (and the chain reports the failure).
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
+import struct
 from typing import Any
 
 import numpy as np
 
 __all__ = ["FrontWorker"]
+
+
+_SAMPLE = struct.Struct("<19d")  # t, R_nb (9, row-major), euler (3), omega (3), force (3)
+
+
+def pack_sample(sample) -> bytes:
+    """A checked sample as 19 little-endian doubles (NaN force: none): a pickled dataclass of
+    four arrays cost the loop's tick several times more to send (measured with py-spy)."""
+    f = sample.specific_force_body_m_s2
+    return _SAMPLE.pack(sample.t_s, *sample.R_nb.ravel().tolist(),
+                        *sample.euler_rad.tolist(), *sample.omega_body_rad_s.tolist(),
+                        *(f.tolist() if f is not None else (math.nan,) * 3))
+
+
+def unpack_sample(data: bytes):
+    """The :class:`~.live_chain.CheckedSample` of :func:`pack_sample`'s bytes."""
+    from .live_chain import CheckedSample
+
+    v = _SAMPLE.unpack(data)
+    f = np.array(v[16:19])
+    return CheckedSample(v[0], np.array(v[1:10]).reshape(3, 3), np.array(v[10:13]),
+                         np.array(v[13:16]), None if np.isnan(f).all() else f)
 
 
 def _serve(conn, limits, cueing: str, cueing_params) -> None:
@@ -41,11 +65,11 @@ def _serve(conn, limits, cueing: str, cueing_params) -> None:
         kind = msg[0]
         if kind == "reset":
             _, epoch, sample, anchor = msg
-            front.reset(sample, q_anchor=anchor)
+            front.reset(unpack_sample(sample), q_anchor=anchor)
         elif kind == "step":
             _, epoch, sample, dt = msg
             try:
-                _, q_t = front.target(sample, dt)
+                _, q_t = front.target(unpack_sample(sample), dt)
                 conn.send((epoch, np.asarray(q_t, dtype=float)))
             except Exception as exc:  # a bad sample must not end the worker: say so
                 conn.send((epoch, repr(exc)[:200]))
@@ -97,11 +121,11 @@ class FrontWorker:
 
     def reset(self, epoch: int, sample, anchor_q: np.ndarray) -> None:
         """Ask the worker to restart on ``sample`` nearest ``anchor_q`` (rad)."""
-        self._send(("reset", epoch, sample, np.asarray(anchor_q, dtype=float)))
+        self._send(("reset", epoch, pack_sample(sample), np.asarray(anchor_q, dtype=float)))
 
     def step(self, epoch: int, sample, dt_s: float) -> None:
         """Ask for the joint target of the next ``sample``, ``dt_s`` (s) after the previous."""
-        self._send(("step", epoch, sample, float(dt_s)))
+        self._send(("step", epoch, pack_sample(sample), float(dt_s)))
 
     def replies(self) -> list[tuple[int, Any]]:
         """The answers that have arrived, in order: ``(epoch, q_target or error text)``. Never

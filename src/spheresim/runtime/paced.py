@@ -88,6 +88,8 @@ class PacedTraceSource:
         if self._start is None:
             self._start = float(now_s) - self.time_offset_s
         elapsed = float(now_s) - self._start
+        if elapsed + 1e-9 < self._t[self._next]:  # nothing due yet (most ticks): no search
+            return None
         k = int(np.searchsorted(self._t, elapsed + 1e-9, side="right")) - 1
         if k < self._next:
             return None

@@ -62,6 +62,7 @@ import math
 import threading
 from collections import deque
 from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
 
@@ -202,9 +203,9 @@ class SupervisorConfig:
                                  "fraction in (0, 1]")
 
 
-@dataclass(frozen=True)
-class SupervisorOutput:
-    """What the supervisor decided for one tick.
+class SupervisorOutput(NamedTuple):
+    """What the supervisor decided for one tick (a named tuple: made every tick, and a frozen
+    dataclass cost several times more to build).
 
     Attributes
     ----------
@@ -212,7 +213,8 @@ class SupervisorOutput:
         Whether the controller drives the machine (False: zero voltage / brake).
     q, qd, qdd : (3,) arrays
         The reference (rad, rad/s, rad/s²) for the controller, within the limits; the measured
-        angles (and zeros) when not active.
+        angles (and zeros) when not active. While active they are the reference guard's own
+        buffers: valid for this tick (copy them to keep them).
     mode : str
         Reference mode: ``off``, ``homing``, ``hold-home``, ``soft-start``, ``live``, ``hold``,
         ``parking``.
@@ -611,7 +613,8 @@ class Supervisor:
         """
         self.t = t
         # Clear the flag first: a request arriving meanwhile sets it again (and stays queued).
-        self._estop_flag.clear()
+        if self._estop_flag.is_set():  # (clearing takes the event's lock: only when set)
+            self._estop_flag.clear()
         while self._estop_pending:
             self._do_estop(t, f"e-stop: {self._estop_pending.popleft()}")
         have_fb = self._feedback(t, fb)
