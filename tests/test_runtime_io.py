@@ -422,6 +422,38 @@ def test_run_and_replay_commands(tmp_path, capsys):
     assert summary["final_state"] == "parked"
 
 
+def test_run_reports_its_realtime_settings_and_the_floor_beside_its_misses(tmp_path, capsys):
+    csv_path = tmp_path / "flight.csv"
+    tr = trace(0.6)
+    with open(csv_path, "w") as fh:
+        fh.write("t,roll_deg,pitch_deg,heading_deg\n")
+        for t, (r, p, h) in zip(tr.t_s, np.degrees(tr.euler_rad)):
+            fh.write(f"{t},{r},{p},{h}\n")
+    base = ["run", "--source", f"csv:{csv_path}", "--no-estop-port", "--controller", "lqr",
+            "--duration", "0.5", "--floor", "on", "--sched", "other"]
+    args = _parser().parse_args([*base, "--json"])
+    assert args.func(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    fl = out["floor"]
+    # As long as the run (0.5 s at 1 kHz), before and after it.
+    assert fl["before"]["ticks"] == fl["after"]["ticks"] == 500
+    n = fl["before"]["ticks"] + fl["after"]["ticks"]
+    assert fl["missed_fraction"] == (fl["before"]["missed"] + fl["after"]["missed"]) / n
+    assert fl["run_missed_fraction"] == out["missed_deadlines"] / out["ticks"]
+    rt = out["realtime"]
+    assert rt["sched"]["policy"] == "SCHED_OTHER" and rt["sched"]["why"] == "asked"
+    assert rt["gc"].startswith("frozen")
+    assert rt["affinity"]["used"] == (len(os.sched_getaffinity(0)) >= 2)
+    assert {"floor", "realtime"} <= set(out["meaning"])
+    # The text summary says both on a line of their own.
+    args = _parser().parse_args(base)
+    assert args.func(args) == 0
+    text = capsys.readouterr().out
+    assert "real-time settings: gc frozen and disabled during the run" in text
+    assert "SCHED_OTHER (asked)" in text
+    assert "floor (empty busy-waiting loop):" in text and "this run" in text
+
+
 def test_run_prints_the_operators_token_on_the_console(tmp_path, capsys):
     csv_path = tmp_path / "flight.csv"
     tr = trace(0.3)
@@ -456,7 +488,9 @@ def test_run_command_rejects_bad_specs():
                         (["run", "--source", "loop", "--drive", "udp://192.0.2.7:6000"],
                          "--allow-remote"),
                         (["run", "--source", "loop", "--drive-bind", "127.0.0.1"],
-                         "--drive-bind")):
+                         "--drive-bind"),
+                        (["run", "--source", "loop", "--sched", "fifo", "--spin-us", "1000"],
+                         "--sched fifo with --spin-us 1000")):
         args = p.parse_args(argv)
         with pytest.raises(InputError, match=match):
             args.func(args)

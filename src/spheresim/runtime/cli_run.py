@@ -269,6 +269,14 @@ def cmd_run(args) -> int:
     if not 0.0 <= args.spin_us <= 1e6 / args.rate_hz:
         raise InputError(f"--spin-us {args.spin_us}: expected 0 .. one period "
                          f"({1e6 / args.rate_hz:g} us)")
+    from .rtenv import sleeping_pacing
+
+    if args.sched == "fifo" and not sleeping_pacing(period_s=1.0 / args.rate_hz,
+                                                    spin_s=args.spin_us * 1e-6):
+        raise InputError(f"--sched fifo with --spin-us {args.spin_us:g}: SCHED_FIFO needs "
+                         f"sleeping pacing, a spin of at most half a period "
+                         f"({5e5 / args.rate_hz:g} us; busy-waiting under SCHED_FIFO stalls up "
+                         "to 48 ms)")
     if args.duration is not None and not args.duration >= 0:
         raise InputError(f"--duration {args.duration}: expected a non-negative number of s")
     period_ms = 1e3 / args.rate_hz
