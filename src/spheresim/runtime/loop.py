@@ -14,7 +14,14 @@ Each tick, in this order:
 5. the controller (:func:`~spheresim.control.factory.make_controller`, designed for the
    sampled plant at the tick period) gives voltages, the command limiter clips them, and the
    drive gets them (or its brake when the supervisor is not driving, e.g. in e-stop);
-6. the log row and the events are queued for the writer thread.
+6. the log row is written into the log's preallocated ring (:func:`~.rtcore.write_row`) and
+   the events are queued for the writer thread.
+
+The numeric laws of steps 3-6 (the sample gate's checks, the playback, the measured checks, the
+reference guard, the command limiter, the log row) are compiled (:mod:`~.rtcore`). With a real
+clock the run freezes and disables the garbage collector, pins the loop and its helpers to
+cores and takes SCHED_FIFO where permitted with sleeping pacing (:mod:`~.rtenv`), and can
+measure the floor, an empty paced loop, before and after (``floor_s``).
 
 Errors never end the run by surprise: an exception in the source, the live chain, the
 controller or the log latches a fault and parks (while already parking, only a controller

@@ -84,7 +84,7 @@ class RealTimeEnvironment:
                              "period, e.g. --spin-us 200 at 1 kHz): busy-waiting under "
                              "SCHED_FIFO stalls for up to 48 ms in the kernel's real-time "
                              "throttling (docs/runtime.md)")
-        self._gc_was = None
+        self._gc_was: bool | None = None
         self._cpus: set | None = None
         self._helper_cpus: dict = {}
         self._policy: tuple | None = None

@@ -69,8 +69,8 @@ import numpy as np
 from ..control.shaping import AxisLimits
 from ..errors import InputError
 from ..model.machine import AXES, Machine
-from .drives import STATUS_ESTOP_INPUT, STATUS_FAULT
 from . import rtcore
+from .drives import STATUS_ESTOP_INPUT, STATUS_FAULT
 from .limits import CommandLimiter, ReferenceGuard, SafetyLimits, axis_limits
 from .paths import HomePath, KinematicLimits, PlanError, SoftStart
 from .states import MODES, STATES
@@ -469,7 +469,7 @@ class Supervisor:
     def _start_homing(self, t: float, reason: str) -> None:
         if not self.transition("homing", t, reason):
             return
-        q = self._fb_q.copy()
+        q = np.array(self._fb_q, dtype=float)  # a copy (None: NaN, a failed plan: e-stop)
         qd = np.clip(self._fb_qd, -self.limits.rate_rad_s, self.limits.rate_rad_s)
         self.guard.reset(q, qd)
         self._new_path(t, q, qd, np.zeros(3))
@@ -479,7 +479,7 @@ class Supervisor:
         if not self.transition("parking", t, reason):
             return
         if from_measured or not self._tracking_ok:
-            q = self._fb_q.copy()
+            q = np.array(self._fb_q, dtype=float)  # a copy (None: NaN, a failed plan: e-stop)
             qd = np.clip(self._fb_qd, -self.limits.rate_rad_s, self.limits.rate_rad_s)
             qdd = np.zeros(3)
             self.guard.reset(q, qd)
