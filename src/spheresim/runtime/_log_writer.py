@@ -27,7 +27,7 @@ def _rows(block: bytes, width: int, codes: dict, row_format: str) -> list:
     vals.frombytes(block)
     lines = []
     for k in range(0, len(vals) - width + 1, width):
-        row = list(vals[k:k + width])
+        row: list = list(vals[k:k + width])
         for c, names in codes.items():
             x = row[c]
             row[c] = names[int(x)] if math.isfinite(x) and 0 <= x < len(names) else ""

@@ -271,8 +271,10 @@ class SimDrive(Drive):
 
     def write(self, v_cmd) -> None:
         """Send three motor voltages (V, outer, middle, inner)."""
-        v = np.asarray(v_cmd, dtype=float).reshape(3)
-        self._v = np.where(np.isfinite(v), v, 0.0)
+        v = np.array(v_cmd, dtype=float).reshape(3)  # our own copy
+        if not (math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])):
+            v[~np.isfinite(v)] = 0.0  # (np.where on every tick cost more than the rest here)
+        self._v = v
         self._braking = False
         self.writes += 1
 

@@ -48,8 +48,8 @@ import numpy as np
 
 from .states import MODES, STATES
 
-__all__ = ["COLUMNS", "ROW_GROUPS", "ROW_WIDTH", "STRING_COLUMNS", "LogData", "RunLog",
-           "decode_rows", "encode_row", "events_path_for", "read_log"]
+__all__ = ["COLUMNS", "COLUMN_INDEX", "ROW_GROUPS", "ROW_WIDTH", "STRING_COLUMNS", "LogData",
+           "RunLog", "decode_rows", "encode_row", "events_path_for", "read_log"]
 
 #: Columns of the tick log, in order.
 COLUMNS: tuple[str, ...] = (
@@ -69,7 +69,10 @@ STRING_COLUMNS: dict[str, tuple[str, ...]] = {"state": STATES, "mode": MODES}
 _STRING_COLUMNS = tuple(STRING_COLUMNS)
 #: Width of a tick row (float64 entries): one per column.
 ROW_WIDTH = len(COLUMNS)
-_INDEX = {name: k for k, name in enumerate(COLUMNS)}
+#: Column name -> its index in a row (a block filling a column of its own writes
+#: ``row[COLUMN_INDEX[name]]`` after :func:`~.rtcore.write_row`).
+COLUMN_INDEX: dict[str, int] = {name: k for k, name in enumerate(COLUMNS)}
+_INDEX = COLUMN_INDEX
 
 
 def _group(first: str, names: tuple[str, ...] = ()) -> int:

@@ -566,6 +566,8 @@ class RealTimeLoop:
                          sup.feedback_buffer, self._v_last, tick_us,
                          1.0 if (fb is not None and fb.ok) else 0.0,
                          0.0 if sup.fault_latched is None else 1.0)
+        # Columns beyond write_row's groups (log.COLUMNS may grow) are NaN here; a block that
+        # owns one writes self._rowbuf[0, log.COLUMN_INDEX[name]] at this point.
         return self._rowbuf[0]
 
     # -- the end of an e-stop --------------------------------------------------------------------
