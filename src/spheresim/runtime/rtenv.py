@@ -4,7 +4,9 @@ scheduling policy, set for a run and restored after it (even on an error).
 - **Garbage collector**: the objects that exist are frozen (``gc.freeze``: never scanned again)
   and the collector is disabled while the clock runs, so no collection (tens of ms in a big
   process) lands in a tick; the loop's tick allocates almost nothing (its laws are compiled,
-  :mod:`~.rtcore`), so nothing piles up. Re-enabled afterwards.
+  :mod:`~.rtcore`), so nothing piles up. Re-enabled afterwards. Hazard: reference cycles
+  made during the run (none on the tick's path) are freed only after it, so a run of hours
+  with a cyclic leak grows; the objects are freed by reference counting otherwise.
 - **CPU affinity** (``os.sched_setaffinity``, Linux): with two cores or more the loop's thread
   gets one core (the last allowed one) and its helpers (the front-end worker, the log's writer
   process and sender thread, the command-port reader, the keyboard thread) the others, so a
