@@ -380,3 +380,31 @@ def test_the_worker_gets_the_sample_bit_for_bit():
         assert (back.specific_force_body_m_s2 is None) == (f is None)
         if f is not None:
             assert np.array_equal(back.specific_force_body_m_s2, f)
+
+
+@pytest.mark.parametrize("controller", ["computed-torque", "lqi"])
+def test_python_and_compiled_controllers_fly_the_same_loop(machine, controller):
+    # The reference the loop hands the controller is the guard's own buffer; the Python blocks
+    # get copies (they may keep a previous reference). Both must fly the same run: the laws
+    # are equal to 1e-9 (docs/architecture.md), so any aliasing would show as a difference.
+    from spheresim.runtime import PacedTraceSource, RealTimeLoop
+    from spheresim.runtime.clock import FakeClock
+    from spheresim.sources.base import FlightTrace, _euler321_to_R
+
+    t = np.arange(0.0, 2.5, 0.01)
+    roll = 0.6 * np.sin(1.3 * t)
+    tr = FlightTrace(t_s=t, R_nb=_euler321_to_R(roll, 0 * t, 0 * t),
+                     euler_rad=np.c_[roll, 0 * t, 0 * t], omega_body_rad_s=np.zeros((len(t), 3)))
+    runs = []
+    for compiled in (True, False):
+        loop = RealTimeLoop(PacedTraceSource(tr), machine, controller=controller,
+                            rate_hz=500.0, clock=FakeClock(2e-3), keyboard=False, record=True,
+                            compiled_controller=compiled,
+                            supervisor_config=SupervisorConfig(soft_start_s=0.3))
+        rep = loop.run(2.5)
+        assert rep.final_state == "parked"
+        runs.append(loop.history())
+    a, b = runs
+    assert len(a["t_s"]) == len(b["t_s"]) and "live" in set(a["mode"])
+    for c in ("v_outer_V", "v_middle_V", "v_inner_V", "theta_rad", "phi_rad"):
+        assert np.max(np.abs(a[c] - b[c])) < 1e-6, c

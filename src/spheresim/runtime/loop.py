@@ -286,6 +286,9 @@ class RealTimeLoop:
         self.ctl, _ = make_controller(controller, self.machine, dt_s=self.h, digital=True)
         if compiled_controller:
             self.ctl = CompiledController(self.ctl)
+        # The reference handed to the controller is the guard's own buffer (valid for the tick);
+        # a Python block may keep it (a previous reference for a derivative): give it copies.
+        self._copy_ref = not compiled_controller
         self._rows: list[np.ndarray] = []
         self._quit = False
         self.port: CommandPort | None = None
@@ -506,9 +509,14 @@ class RealTimeLoop:
         v_raw = self._zeros
         if out is not None and out.active:
             try:
-                v_raw = np.asarray(self.ctl.step(t, sup.feedback_buffer,
-                                                 Reference(q=out.q, qd=out.qd, qdd=out.qdd),
-                                                 self.h), dtype=float).reshape(3)
+                if self._copy_ref:
+                    ref_in = Reference(q=out.q.copy(), qd=out.qd.copy(), qdd=out.qdd.copy())
+                    x_in = sup.feedback_state
+                else:
+                    ref_in = Reference(q=out.q, qd=out.qd, qdd=out.qdd)
+                    x_in = sup.feedback_buffer
+                v_raw = np.asarray(self.ctl.step(t, x_in, ref_in, self.h),
+                                   dtype=float).reshape(3)
                 if not (math.isfinite(v_raw[0]) and math.isfinite(v_raw[1])
                         and math.isfinite(v_raw[2])):
                     raise FloatingPointError(f"non-finite command {v_raw.tolist()}")
