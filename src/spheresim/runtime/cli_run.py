@@ -219,10 +219,10 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
                    help="holding for this long more -> park (s)")
     p.add_argument("--spin-us", type=float,
                    help="busy-wait this long before each deadline instead of sleeping (µs, "
-                        "0 .. one period; default: 200 µs with SCHED_FIFO where permitted "
-                        "(--sched auto or fifo), else one period: never sleep, which keeps "
-                        "the core and its caches on a virtual machine, at the price of one "
-                        "busy core)")
+                        "0 .. one period; default: 40 %% of the period with SCHED_FIFO where "
+                        "permitted (--sched auto or fifo), else one period: never sleep, which "
+                        "keeps the core and its caches on a virtual machine, at the price of "
+                        "one busy core)")
     p.add_argument("--affinity", choices=list(AFFINITY_CHOICES), default="auto",
                    help="auto: the loop on one core and its helper processes on the others, "
                         "where there are two cores or more (default); off: as the system "

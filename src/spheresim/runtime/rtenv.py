@@ -216,10 +216,13 @@ def fifo_permitted() -> bool:
 
 def default_spin_s(*, period_s: float, sched: str) -> tuple[float, str]:
     """The pacing's spin before each deadline when none is asked, and why: where SCHED_FIFO is
-    wanted (``sched`` not ``other``) and permitted, sleep and spin the last 0.2 ms (at most a
-    fifth of the period) under SCHED_FIFO; else spin through the whole period (a sleeping
-    thread under SCHED_OTHER loses its core on a virtual machine, which doubled the tick
-    time, docs/runtime.md)."""
+    wanted (``sched`` not ``other``) and permitted, sleep and spin the last 40 % of the period
+    under SCHED_FIFO (measured here at 1 kHz: a 0.5-ms spin gave a tick p50 of 130 µs against
+    158-174 µs with 0.2 ms, the core staying warmer, with the same misses; 40 % keeps the
+    thread asleep for more than half of the period after a typical tick, far from the kernel's
+    95 % real-time throttling); else spin through the whole period (a sleeping thread under
+    SCHED_OTHER loses its core on a virtual machine, which doubled the tick time,
+    docs/runtime.md)."""
     if sched != "other" and fifo_permitted():
-        return min(2e-4, 0.2 * period_s), "sleeping pacing under SCHED_FIFO (permitted)"
+        return 0.4 * period_s, "sleeping pacing under SCHED_FIFO (permitted)"
     return period_s, "busy-waiting pacing (SCHED_FIFO not used or not permitted)"
