@@ -29,6 +29,7 @@ from urllib.parse import urlsplit
 from ..control.registry import CONTROLLERS
 from ..cueing import CUEING_MODES
 from .log_flight import CUE_QUALITY_KEYS
+from .rtenv import AFFINITY_CHOICES, SCHED_CHOICES
 
 __all__ = ["DEFAULT_ESTOP_PORT", "add_replay_parser", "add_run_parser", "build_drive",
            "build_source", "cmd_replay", "cmd_run"]
@@ -70,7 +71,34 @@ RUN_REPORT_MEANING: dict[str, str] = {
                    "gives no specific force), their ratios angular_velocity_ratio, "
                    "sf_direction_ratio and mean_ratio (no unit; 0 perfect, 1 no better than "
                    "not moving), samples (count), note (the rows used, or why it is null)",
+    "realtime": "what the loop's thread ran with: gc (frozen and disabled or on), affinity "
+                "(loop_cpus, helper_cpus, or why not), sched (policy and why)",
+    "floor": "an empty busy-waiting paced loop just before and after the run: ticks, missed "
+             "(count), missed_fraction (both together), run_missed_fraction, run_over_floor "
+             "(ratio)",
 }
+
+
+def _realtime_line(out: dict) -> str:
+    """One line on what the loop's thread ran with."""
+    rt = out.get("realtime", {})
+    if "gc" not in rt:
+        return f"real-time settings: none ({rt.get('why', 'not used')})"
+    aff = rt["affinity"]
+    aff_s = (f"loop on CPU {aff['loop_cpus']}, helpers on {aff['helper_cpus']}" if aff["used"]
+             else f"no affinity ({aff['why']})")
+    sch = rt["sched"]
+    return f"real-time settings: gc {rt['gc']}; {aff_s}; {sch['policy']} ({sch['why']})"
+
+
+def _floor_line(fl: dict) -> str:
+    """One line: the run's misses beside the empty loop's."""
+    parts = [f"{k} {fl[k]['missed']} of {fl[k]['ticks']}" for k in ("before", "after")
+             if k in fl]
+    ratio = fl.get("run_over_floor")
+    return (f"floor (empty busy-waiting loop): {100 * fl['missed_fraction']:.3f} % missed "
+            f"({', '.join(parts)}); this run {100 * fl['run_missed_fraction']:.3f} %"
+            + (f", {ratio:.2f}x the floor" if ratio is not None else ""))
 
 
 def _allow_from(text: str | None) -> list[str]:
@@ -201,9 +229,23 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
                    help="holding for this long more -> park (s)")
     p.add_argument("--spin-us", type=float,
                    help="busy-wait this long before each deadline instead of sleeping (µs, "
-                        "0 .. one period; default one period: never sleep, which keeps the "
-                        "core and its caches and halves the tick time on a virtual machine, "
-                        "at the price of one busy core)")
+                        "0 .. one period; default: 40 %% of the period with SCHED_FIFO where "
+                        "permitted (--sched auto or fifo), else one period: never sleep, which "
+                        "keeps the core and its caches on a virtual machine, at the price of "
+                        "one busy core)")
+    p.add_argument("--affinity", choices=list(AFFINITY_CHOICES), default="auto",
+                   help="auto: the loop on one core and its helper processes on the others, "
+                        "where there are two cores or more (default); off: as the system "
+                        "schedules")
+    p.add_argument("--sched", choices=list(SCHED_CHOICES), default="auto",
+                   help="scheduling policy of the loop: auto (SCHED_FIFO where permitted and "
+                        "the pacing sleeps, --spin-us at most half a period; else "
+                        "SCHED_OTHER), fifo (needs sleeping pacing: busy-waiting under "
+                        "SCHED_FIFO stalls up to 48 ms), other")
+    p.add_argument("--floor", choices=["auto", "on", "off"], default="auto",
+                   help="measure an empty busy-waiting paced loop for the run's duration just "
+                        "before and after it, and report its missed deadlines beside the "
+                        "run's (auto: for runs of 10 s or more)")
     p.set_defaults(func=cmd_run)
     return p
 
@@ -225,15 +267,26 @@ def cmd_run(args) -> int:
     from ..errors import InputError
     from ..model.machine import load_machine
     from .clock import MonotonicClock
-    from .loop import RealTimeLoop
+    from .loop import FLOOR_MIN_RUN_S, RealTimeLoop
 
     if args.rate_hz is None or not (10.0 <= args.rate_hz <= 20000.0):
         raise InputError(f"--rate-hz {args.rate_hz}: expected 10 .. 20000")
     if args.spin_us is None:
-        args.spin_us = 1e6 / args.rate_hz
+        from .rtenv import default_spin_s
+
+        spin_s, _ = default_spin_s(period_s=1.0 / args.rate_hz, sched=args.sched)
+        args.spin_us = spin_s * 1e6
     if not 0.0 <= args.spin_us <= 1e6 / args.rate_hz:
         raise InputError(f"--spin-us {args.spin_us}: expected 0 .. one period "
                          f"({1e6 / args.rate_hz:g} us)")
+    from .rtenv import sleeping_pacing
+
+    if args.sched == "fifo" and not sleeping_pacing(period_s=1.0 / args.rate_hz,
+                                                    spin_s=args.spin_us * 1e-6):
+        raise InputError(f"--sched fifo with --spin-us {args.spin_us:g}: SCHED_FIFO needs "
+                         f"sleeping pacing, a spin of at most half a period "
+                         f"({5e5 / args.rate_hz:g} us; busy-waiting under SCHED_FIFO stalls up "
+                         "to 48 ms)")
     if args.duration is not None and not args.duration >= 0:
         raise InputError(f"--duration {args.duration}: expected a non-negative number of s")
     period_ms = 1e3 / args.rate_hz
@@ -286,6 +339,10 @@ def cmd_run(args) -> int:
             except OSError as exc:  # no temporary space: fly all the same, without the metric
                 log_path, no_log = None, f"no temporary directory for the tick log ({exc})"
         duration = args.duration if args.duration is not None else length
+        floor_s = None
+        if args.floor == "on" or (args.floor == "auto" and duration is not None
+                                  and duration >= FLOOR_MIN_RUN_S):
+            floor_s = float(duration) if duration else FLOOR_MIN_RUN_S
         loop = RealTimeLoop(source, machine, drive=drive, cueing=args.cueing,
                             controller=args.controller, rate_hz=args.rate_hz,
                             watchdog_s=args.watchdog_s, park_after_s=args.park_after_s,
@@ -299,7 +356,8 @@ def cmd_run(args) -> int:
                             supervisor_config=SupervisorConfig(
                                 drive_timeout_s=args.drive_timeout_ms * 1e-3),
                             clock=MonotonicClock(1.0 / args.rate_hz,
-                                                 spin_s=args.spin_us * 1e-6))
+                                                 spin_s=args.spin_us * 1e-6),
+                            affinity=args.affinity, sched=args.sched, floor_s=floor_s)
         report = loop.run(duration)
         out = report.to_json()
         out["cue_quality"] = (_cue_quality(log_path, machine) if log_path is not None else
@@ -336,6 +394,9 @@ def cmd_run(args) -> int:
         from .log_flight import describe_cue_quality
 
         print(describe_cue_quality(out["cue_quality"]))
+        print(_realtime_line(out))
+        if "floor" in out:
+            print(_floor_line(out["floor"]))
     return 0 if out["final_state"] == "parked" else 1
 
 

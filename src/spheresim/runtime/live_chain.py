@@ -51,7 +51,9 @@ import numpy as np
 
 from ..control.shaping import AxisLimits
 from ..cueing import CUEING_MODES
+from ..model.inverse_kinematics import rotation_defects
 from ..pipeline.front import FrontEnd
+from .rtcore import all_finite, euler_defect, segment_point
 
 if TYPE_CHECKING:  # front_worker imports this module
     from .front_worker import FrontWorker
@@ -75,6 +77,11 @@ class CheckedSample:
     specific_force_body_m_s2: np.ndarray | None
 
 
+def _segment(dt: float, q0, qd0, qdd) -> tuple[float, np.ndarray]:
+    """A shaped segment as the playback keeps it: ``(dt, [q0, qd0, qdd])`` ((3, 3) array)."""
+    return float(dt), np.array([q0, qd0, qdd], dtype=float)
+
+
 class _Reject(Exception):
     def __init__(self, reason: str, detail: str) -> None:
         super().__init__(reason)
@@ -88,18 +95,9 @@ def _array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
         raise _Reject("not_a_sample", f"{name} is not numeric: {type(value).__name__}") from None
     if a.shape != shape:
         raise _Reject("bad_shape", f"{name} has shape {a.shape}, expected {shape}")
-    if not np.all(np.isfinite(a)):
+    if not all_finite(a):
         raise _Reject("non_finite", f"{name} holds NaN/inf")
     return a
-
-
-def _euler321(roll: float, pitch: float, heading: float) -> np.ndarray:
-    cf, sf = math.cos(roll), math.sin(roll)
-    ct, st = math.cos(pitch), math.sin(pitch)
-    cp, sp = math.cos(heading), math.sin(heading)
-    return np.array([[ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp],
-                     [ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp],
-                     [-st, sf * ct, cf * ct]])
 
 
 def _rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
@@ -161,10 +159,11 @@ class SampleGate:
         if not math.isfinite(t):
             raise _Reject("non_finite", f"t_s = {t}")
         R = _array("R_nb", R_raw, (3, 3))
-        if (np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) < 0.0):
+        dev, det = rotation_defects(R)  # the inverse kinematics' own check, compiled
+        if dev > 1e-3 or det < 0.0:
             raise _Reject("bad_rotation", "R_nb is not a proper rotation")
         eul = _array("euler_rad", e_raw, (3,))
-        if np.abs(_euler321(*eul) - R).max() > 1e-3:
+        if euler_defect(R, eul) > 1e-3:
             raise _Reject("euler_mismatch", "euler_rad does not describe R_nb")
         w = _array("omega_body_rad_s", w_raw, (3,))
         if np.abs(w).max() > self.max_rate_rad_s:
@@ -279,8 +278,11 @@ class LiveChain:
         self.last_arrival_s: float | None = None
         self.q_target = np.full(3, np.nan)
         self.speed = 1.0
+        # Segments (dt, (3, 3) array of start angle, start rate, acceleration), the one played
+        # and the ones queued after it.
         self._queue: deque = deque()
-        self._cur: tuple | None = None
+        self._cur: tuple[float, np.ndarray] | None = None
+        self._ref = np.zeros((3, 3))
         self._tau = 0.0
         self._t_prev: float | None = None
         self._dts: deque = deque(maxlen=15)
@@ -362,7 +364,7 @@ class LiveChain:
 
     def _queue_segment(self, q_t: np.ndarray, dt: float) -> None:
         backlog = self.backlog()
-        self._queue.append(self.front.shape(q_t, dt))
+        self._queue.append(_segment(*self.front.shape(q_t, dt)))
         self.q_target = q_t
         self.speed = min(1.1, max(0.9, 1.0 + (backlog - self.margin_s) / self._speed_tc))
 
@@ -379,7 +381,7 @@ class LiveChain:
             self.worker.reset(self.epoch + 1, self.last_sample, anchor)
         # Pre-roll: hold still for one sample interval plus the margin, so the next sample's
         # segment is queued before the playback needs it.
-        self._cur = (self.nominal_dt + self.margin_s, q_t, np.zeros(3), np.zeros(3))
+        self._cur = _segment(self.nominal_dt + self.margin_s, q_t, np.zeros(3), np.zeros(3))
         self._tau = 0.0
         self.speed = 1.0
         self.epoch += 1
@@ -388,6 +390,12 @@ class LiveChain:
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Advance the playback to loop time ``t`` and return ``(q, qd, qdd)`` (call once per
         tick, after :meth:`accept`)."""
+        ref = self.reference_into(t)
+        return ref[0].copy(), ref[1].copy(), ref[2].copy()
+
+    def reference_into(self, t: float) -> np.ndarray:
+        """:meth:`reference` into the chain's own (3, 3) buffer (rows angle, rate,
+        acceleration), valid until the next call: for the tick."""
         if self._cur is None:
             raise RuntimeError("LiveChain.reference before any sample")
         dtl = 0.0 if self._t_prev is None else max(0.0, t - self._t_prev)
@@ -399,11 +407,10 @@ class LiveChain:
             if self._queue:
                 self._cur = self._queue.popleft()
             else:  # starved: hold the last target, braking onto it within the shaping limits
-                self._cur = self.front.hold(self.nominal_dt)
+                self._cur = _segment(*self.front.hold(self.nominal_dt))
                 self.hold_steps += 1
-        _, q0, v0, a = self._cur
-        tau = self._tau
-        return q0 + v0 * tau + 0.5 * a * tau * tau, r * (v0 + a * tau), (r * r) * a
+        segment_point(self._cur[1], self._tau, r, self._ref)
+        return self._ref
 
     def restart_playback_clock(self, t: float) -> None:
         """Make the next :meth:`reference` call advance from ``t`` (after a pause)."""
