@@ -63,7 +63,12 @@ def test_the_continuous_angles_are_the_same_orientation(rates, start):
     # continuous: pitch (rate q cos(roll) - r sin(roll)) never steps more than the rotation
     # per sample
     max_step = max(np.linalg.norm(w) for w in rates) * 0.01
-    assert np.all(np.abs(np.diff(c[:, 1])) <= max_step + 1e-9)
+    step = np.abs(np.diff(c[:, 1]))
+    held = near[1:] | near[:-1]  # a step into or out of a held (near-vertical) sample
+    assert np.all(step[~held] <= max_step + 1e-9)
+    # ... and there by no more than the near-vertical allowance (the pitch of a held sample is
+    # off by at most the distance to the vertical that makes it held)
+    assert np.all(step[held] <= max_step + np.radians(NEAR_VERTICAL_DEG) + 1e-9)
 
 
 def test_the_cockpit_curve_starts_on_the_aircraft_branch_without_a_jump():
