@@ -188,8 +188,8 @@ def test_runtime_refuses_servo_drives_it_cannot_limit(bldc):
 
 
 def test_compiled_controllers_fly_a_servo_machine_as_the_python_blocks(bldc):
-    # The same actuator laws reached through the Python blocks (MotorSet, AxisFeedforward,
-    # ComputedTorque) and through the compiled controller rows.
+    # The servo's laws reached through fly's compiled loop and through the plain pipeline
+    # (controller blocks stepped from Python, MotorSet and the numpy reference plant).
     from test_fly import _readable_flight  # the pipeline written plainly (a test oracle)
 
     from spheresim.pipeline.fly import fly

@@ -1,4 +1,5 @@
-"""The batch engine against the single-run path: the same trajectories to 1e-9."""
+"""The batch engine's loops against the single-run loop (the same compiled laws on the same
+rows, called from Python): the same trajectories to 1e-9."""
 
 from dataclasses import replace
 
@@ -6,7 +7,6 @@ import numpy as np
 import pytest
 
 from spheresim.control.base import Reference
-from spheresim.control.compiled import CompiledController
 from spheresim.control.design import PoleSpec
 from spheresim.control.factory import make_controller
 from spheresim.control.reference import StepScenario
@@ -158,7 +158,9 @@ def test_substeps(machines):
     np.testing.assert_allclose(run.x, ref.x, rtol=1e-9, atol=1e-9)
 
 
-def test_compiled_tick_equals_python_blocks(machines):
+def test_compiled_tick_equals_the_blocks_stepped_apart(machines):
+    # CompiledLoop's plumbing (controller state, drive clip, one RK4 step) against the
+    # controller block and the compiled plant stepped one after the other from Python.
     m = machines["model-1 offset payload"]
     plant = FastPlant.from_machine(m)
     rng = np.random.default_rng(4)
@@ -177,27 +179,6 @@ def test_compiled_tick_equals_python_blocks(machines):
             xc = xn.copy()
             np.testing.assert_allclose(vc, v, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(xc, x, rtol=1e-9, atol=1e-9)
-
-
-def test_compiled_controller_equals_the_python_block(machines):
-    m = machines["model-1 offset payload"]
-    rng = np.random.default_rng(5)
-    for name in ("lqr", "lqi", "computed-torque", "pole-placement"):
-        ctl, _ = build_controller(m, name, {"digital": True}, dt_s=1e-3)
-        fast = CompiledController(ctl)
-        ctl.reset()
-        for k in range(300):
-            x = rng.normal(0, [1, 1, 1, 0.5, 0.5, 0.5, 5, 5, 5])
-            ref = Reference(rng.normal(0, 1, 3), rng.normal(0, 0.5, 3), rng.normal(0, 2, 3))
-            want = ctl.step(k * 1e-3, x, ref, 1e-3)
-            got = fast.step(k * 1e-3, x, ref, 1e-3)
-            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9, err_msg=f"{name} {k}")
-        fast.reset()
-        ctl.reset()
-        x = np.zeros(9)
-        ref = Reference(np.ones(3), np.zeros(3), np.zeros(3))
-        np.testing.assert_allclose(fast.step(0, x, ref, 1e-3), ctl.step(0, x, ref, 1e-3),
-                                   rtol=1e-9, atol=1e-9)
 
 
 def test_maneuver_batch_equals_fly():

@@ -83,31 +83,41 @@ def test_plant_row_holds_the_machine_by_name():
 
 
 def test_controller_row_and_reference_row_by_name():
-    from spheresim.control.compiled import CONTROLLER, pack_controller
+    from spheresim.control.compiled import CONTROLLER
     from spheresim.control.factory import make_controller
-    from spheresim.control.reference import StepScenario
+    from spheresim.control.reference import PREFILTER, StepScenario
+    from spheresim.control.shaping import SHAPER, AxisLimits
     from spheresim.model.machine import load_machine
     from spheresim.pipeline.batch import REFERENCE, pack_reference
 
     m = load_machine("thesis")
-    ctl, pre = make_controller("lqi", m, dt_s=1e-3)
-    c = CONTROLLER.unpack(pack_controller(ctl))
-    assert c["kind"] == 1.0 and c["tracking_time"] == ctl.tracking_time_s
+    ctl, pre = make_controller("lqi", m, dt_s=1e-3, settings={"tracking_time_s": 0.08})
+    c = CONTROLLER.unpack(ctl.row)
+    assert c["kind"] == 1.0 and c["tracking_time"] == 0.08
     np.testing.assert_array_equal(c["gains"].reshape(3, 4), ctl.K)
     np.testing.assert_array_equal(c["command_limit"], m.motor_array("voltage_limit"))
     r = REFERENCE.unpack(pack_reference(pre, StepScenario()))
-    assert r["mode"] == 3.0
-    np.testing.assert_array_equal(r["smoothing_ad"].reshape(3, 3, 3), pre.smoothing.ad)
-    np.testing.assert_array_equal(r["rate_limit"], pre.shaper.limits.rate_rad_s)
+    p = PREFILTER.unpack(r["prefilter"][0])
+    assert p["mode"] == 3.0
+    np.testing.assert_array_equal(p["smoothing_ad"].reshape(3, 3, 3), pre.smoothing.ad)
+    lim = SHAPER.unpack(p["shaper"][0])
+    np.testing.assert_array_equal(lim["rate_limit"], AxisLimits.from_machine(m).rate_rad_s)
     assert r["segment_end"].tolist() == [math.inf, 5.0, 3.0]
+    # The row is packed once: changing a design attribute afterwards is refused.
+    with pytest.raises(AttributeError, match="tracking_time_s is fixed"):
+        ctl.tracking_time_s = 1.0
+    with pytest.raises(InputError, match="setting 'kp' is unknown for controller lqi"):
+        make_controller("lqi", m, dt_s=1e-3, settings={"kp": 1.0})
 
 
 def test_architecture_doc_tables_are_the_registries_and_layouts():
     # docs/architecture.md shows the registry and the layouts as generated here.
     from pathlib import Path
 
-    from spheresim.control.compiled import CONTROLLER
+    from spheresim.control.compiled import CONTROLLER, CONTROLLER_STATE
+    from spheresim.control.reference import PREFILTER, PREFILTER_STATE
     from spheresim.control.registry import CONTROLLERS, controllers_table
+    from spheresim.control.shaping import SHAPER, SHAPER_STATE
     from spheresim.model.actuators import ACTUATOR
     from spheresim.model.kernel import PLANT
     from spheresim.pipeline.batch import REFERENCE
@@ -115,5 +125,6 @@ def test_architecture_doc_tables_are_the_registries_and_layouts():
     text = (Path(__file__).parents[1] / "docs" / "architecture.md").read_text("utf-8")
     assert controllers_table() in text
     assert all(f"| `{name}` |" in text for name in CONTROLLERS)
-    for layout in (ACTUATOR, PLANT, CONTROLLER, REFERENCE):
+    for layout in (ACTUATOR, PLANT, CONTROLLER, CONTROLLER_STATE, SHAPER, SHAPER_STATE,
+                   PREFILTER, PREFILTER_STATE, REFERENCE):
         assert layout.table() in text, layout.name

@@ -126,8 +126,9 @@ def test_fly_cli_writes_trace_plots_and_summary(tmp_path):
 
 
 def _readable_flight(trace, machine, controller, h=1e-3):
-    """The pipeline written out plainly, as a test oracle: the Python front blocks, the Python
-    controller block (numpy) and the reference plant (numpy RK4), one tick at a time."""
+    """The pipeline written out plainly, as a test oracle: the front blocks, the controller
+    block stepped from Python (its one compiled law) and the reference plant (numpy RK4), one
+    tick at a time."""
     from spheresim.control.base import Reference
     from spheresim.control.factory import make_controller
     from spheresim.control.shaping import AxisLimits, ReferenceShaper
@@ -163,8 +164,8 @@ def _readable_flight(trace, machine, controller, h=1e-3):
 
 
 def test_the_compiled_pipeline_flies_as_the_readable_blocks(machine):
-    """fly (front blocks, compiled controller and plant) against the same pipeline written
-    plainly with the Python controller block and the numpy reference plant."""
+    """fly (front blocks, then the compiled loop over controller and plant) against the same
+    pipeline written plainly, tick by tick from Python, with the numpy reference plant."""
     trace = collect(JSBSimSource("barrel-roll", duration_s=2.0))
     for controller in ("computed-torque", "lqr"):
         fast = fly(trace, machine, controller=controller, cueing="attitude")

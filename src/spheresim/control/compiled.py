@@ -1,11 +1,18 @@
-"""Controllers compiled: the control laws of :mod:`spheresim.control` (state feedback with
-feed-forward, LQI with anti-windup, computed torque) as one numba function over a packed row of
-float64, shared by the batch engine, the offline ``fly`` pipeline and the real-time loop.
+"""The control laws, written once: state feedback with feed-forward (pole placement, LQR), LQI
+with back-calculation anti-windup, computed torque with its inner current loop.
 
-:func:`pack_controller` turns a Python controller block (what
-:func:`~spheresim.control.factory.make_controller` builds) into its row, :func:`control_step`
-runs one controller period, and :class:`CompiledController` wraps both behind the Python blocks'
-``step``/``reset`` interface. The tests hold every law equal to its Python block to 1e-9.
+Each law is a numba function on explicit arrays: the controller's constant parameters (one row
+of :data:`CONTROLLER`, validated by :meth:`~spheresim.blocks.Layout.pack` when the block is
+built), its state (a row of :data:`CONTROLLER_STATE`, changed in place) and one controller
+period. :func:`control_step` dispatches on the row's ``kind``, so that the batch engine can run
+a batch of different controllers in one compiled loop.
+
+The Python blocks (:class:`~spheresim.control.state_feedback.StateFeedback`,
+:class:`~spheresim.control.state_feedback.IntegralStateFeedback`,
+:class:`~spheresim.control.computed_torque.ComputedTorque`) are thin :class:`ControllerBlock`
+s: they design and pack their row once at construction and call :func:`control_step` per
+``step``; the batch engine (:mod:`spheresim.pipeline.batch`), ``fly`` and the real-time loop
+call the same function on the same row.
 """
 
 from __future__ import annotations
@@ -14,23 +21,30 @@ import numba as nb
 import numpy as np
 
 from ..blocks import Field, Layout
-from ..errors import InputError
 from ..model.actuators import (
     ACTUATOR,
-    N_ACTUATOR,
     command_clip,
     command_for_current,
     current_for_ring_torque,
     current_limit,
 )
-from ..model.kernel import PLANT, pack
-from ..model.kernel import rigid_terms as _rigid_terms
+from ..model.kernel import (
+    N_PARAMS,
+    PLANT,
+    actuator_offset,
+    damping,
+    home_inertia,
+    is_coupled,
+    rigid_terms,
+)
 
-__all__ = ["CONTROLLER", "N_CONTROLLER", "CompiledController", "clip", "control_step",
-           "pack_controller"]
+__all__ = ["CONTROLLER", "CONTROLLER_STATE", "KIND_COMPUTED_TORQUE", "KIND_LQI",
+           "KIND_STATE_FEEDBACK", "N_CONTROLLER", "N_CONTROLLER_STATE", "CompiledController",
+           "ControllerBlock", "clip", "computed_torque_step", "control_step", "feedforward",
+           "lqi_step", "state_feedback_step"]
 
-#: Kinds of compiled control law (the ``kind`` field).
-_KIND_STATE_FEEDBACK, _KIND_LQI, _KIND_COMPUTED_TORQUE = 0, 1, 2
+#: Kinds of control law (the ``kind`` field).
+KIND_STATE_FEEDBACK, KIND_LQI, KIND_COMPUTED_TORQUE = 0, 1, 2
 
 #: The controller row. The feed-forward and the computed-torque law run on the controller's
 #: model of the machine, a packed plant row (:data:`spheresim.model.kernel.PLANT`) inside it.
@@ -52,6 +66,17 @@ CONTROLLER = Layout("controller", [
     Field("model", 1, "", "the controller's model of the machine", sub=PLANT),
 ])
 N_CONTROLLER = len(CONTROLLER)
+
+#: The controller's state, changed in place by each step (zeros: a fresh controller).
+CONTROLLER_STATE = Layout("controller_state", [
+    Field("integral", 3, "rad s", "integral of the angle error (LQI: of q - r, with the "
+          "back-calculation; computed torque: of r - q while the drive is not saturated)"),
+    Field("current_demand", 3, "A", "computed torque: the previous period's current demand"),
+    Field("has_previous", unit="-", doc="computed torque: 1 once a current demand exists",
+          lower=0, upper=1),
+])
+N_CONTROLLER_STATE = len(CONTROLLER_STATE)
+
 _C_KIND = CONTROLLER.offset("kind")
 _C_K = CONTROLLER.offset("gains")
 _C_FF = CONTROLLER.offset("feedforward")
@@ -61,11 +86,9 @@ _C_TT = CONTROLLER.offset("tracking_time")
 _C_KD, _C_KP = CONTROLLER.offset("kd"), CONTROLLER.offset("kp")
 _C_KI, _C_KC = CONTROLLER.offset("ki"), CONTROLLER.offset("kc")
 _C_MODEL = CONTROLLER.offset("model")
-# The model's fields, as offsets in the controller row.
-_M_D = _C_MODEL + PLANT.offset("damping")
-_M_JH = _C_MODEL + PLANT.offset("home_inertia")
-_M_COUPLED = _C_MODEL + PLANT.offset("coupled")
-_M_ACT = _C_MODEL + PLANT.offset("actuators")   # + j * N_ACTUATOR for axis j
+_S_Z = CONTROLLER_STATE.offset("integral")
+_S_ID = CONTROLLER_STATE.offset("current_demand")
+_S_HAS = CONTROLLER_STATE.offset("has_previous")
 _A_N, _A_KT = ACTUATOR.offset("gear_ratio"), ACTUATOR.offset("torque_constant")
 
 
@@ -75,134 +98,151 @@ def clip(u, lim):
     return min(max(u, -lim), lim)
 
 
-@nb.njit(cache=True)
-def control_step(c, x, rq, rqd, rqdd, dt, cs, v):
-    """One controller period: the actuators' commands (V or A per axis) into ``v`` (3,).
-    ``c`` the controller row (:data:`CONTROLLER`), ``cs`` its state (LQI: z[0:3]; computed
-    torque: integral[0:3], i_prev[3:6], has_prev[6])."""
-    kind = c[_C_KIND]
-    if kind == 2.0:
-        _computed_torque(c, x, rq, rqd, rqdd, dt, cs, v)
-        return
-    for j in range(3):
-        k0, k1, k2 = c[_C_K + 4 * j], c[_C_K + 4 * j + 1], c[_C_K + 4 * j + 2]
-        i_ff = 0.0
-        v_ff = 0.0
-        if c[_C_FF] != 0.0:
-            # AxisFeedforward: the current the model's axis needs for the reference's rate and
-            # acceleration, and the command that holds it (inductive/lag term neglected).
-            ao = _M_ACT + j * N_ACTUATOR
-            i_ff = (c[_M_JH + j] * rqdd[j] + c[_M_D + j] * rqd[j]) / (
-                c[ao + _A_N] * c[ao + _A_KT])
-            v_ff = command_for_current(c, ao, i_ff, 0.0, i_ff, rqd[j], 0.0)
-        if kind == 0.0:
-            u = (k0 * (rq[j] - x[j]) + k1 * (rqd[j] - x[3 + j]) + k2 * (i_ff - x[6 + j])
-                 + v_ff)
-            if c[_C_HAS_VL] != 0.0:
-                u = clip(u, c[_C_VL + j])
-            v[j] = u
-        else:
-            k3 = c[_C_K + 4 * j + 3]
-            e = x[j] - rq[j]
-            u = v_ff - (k0 * e + k1 * (x[3 + j] - rqd[j]) + k2 * (x[6 + j] - i_ff)
-                        + k3 * cs[j])
-            u_sat = clip(u, c[_C_VL + j])
-            cs[j] = cs[j] + dt * (e + (u - u_sat) / (k3 * c[_C_TT]))
-            v[j] = u_sat
+@nb.njit(cache=True, inline="always")
+def feedforward(m, j, qd_r, qdd_r):
+    """Inverse of axis ``j``'s linear model (thesis Eq. 5.23) in the model row ``m``
+    (:data:`~spheresim.model.kernel.PLANT`): the current (A) that makes the axis follow a
+    reference rate ``qd_r`` (rad/s) and acceleration ``qdd_r`` (rad/s²),
+    ``i_ff = (J_eq qdd_r + b qd_r) / (n Kt)``, and the actuator's static command for it (V or
+    A; the inductive/lag term neglected: a DC motor's ``R i_ff + n Ke qd_r``, a servo drive's
+    ``i_ff``). Returns ``(i_ff, u_ff)``; zero for a bare step."""
+    ao = actuator_offset(j)
+    i_ff = (home_inertia(m, j) * qdd_r + damping(m, j) * qd_r) / (m[ao + _A_N] * m[ao + _A_KT])
+    return i_ff, command_for_current(m, ao, i_ff, 0.0, i_ff, qd_r, 0.0)
 
 
 @nb.njit(cache=True)
-def _computed_torque(c, x, rq, rqd, rqdd, dt, cs, v):
-    """:class:`spheresim.control.computed_torque.ComputedTorque.step`, scalar."""
-    m = _C_MODEL
-    kd, kp, ki, kc = c[_C_KD], c[_C_KP], c[_C_KI], c[_C_KC]
-    a0 = rqdd[0] + kd * (rqd[0] - x[3]) + kp * (rq[0] - x[0]) + ki * cs[0]
-    a1 = rqdd[1] + kd * (rqd[1] - x[4]) + kp * (rq[1] - x[1]) + ki * cs[1]
-    a2 = rqdd[2] + kd * (rqd[2] - x[5]) + kp * (rq[2] - x[2]) + ki * cs[2]
-    d0, d1, d2 = c[_M_D], c[_M_D + 1], c[_M_D + 2]
-    if c[_M_COUPLED] == 0.0:
-        tau0 = c[_M_JH] * a0 + d0 * x[3]
-        tau1 = c[_M_JH + 1] * a1 + d1 * x[4]
-        tau2 = c[_M_JH + 2] * a2 + d2 * x[5]
-    else:
-        m00, m01, m02, m11, m12, m22, h0, h1, h2, g0, g1, g2 = _rigid_terms(
-            c[m:], x[0], x[1], x[2], x[3], x[4], x[5])
-        tau0 = (m00 * a0 + m01 * a1 + m02 * a2) + h0 + g0 + d0 * x[3]
-        tau1 = (m01 * a0 + m11 * a1 + m12 * a2) + h1 + g1 + d1 * x[4]
-        tau2 = (m02 * a0 + m12 * a1 + m22 * a2) + h2 + g2 + d2 * x[5]
-    first = cs[6] == 0.0
+def state_feedback_step(c, x, rq, rqd, rqdd, v):
+    """State feedback (thesis Fig. 5.3) into ``v`` (3,): per axis
+    ``u = k1 (r - q) + k2 (r' - q') + k3 (i_ff - i) + u_ff``, clipped to the command limit if
+    the row has one. Stateless."""
+    m = c[_C_MODEL:_C_MODEL + N_PARAMS]
     for j in range(3):
-        tau = tau0 if j == 0 else (tau1 if j == 1 else tau2)
-        ao = _M_ACT + j * N_ACTUATOR
-        il = current_limit(c, ao)
-        i_d = current_for_ring_torque(c, ao, tau)
-        di_d = 0.0 if first else (i_d - cs[3 + j]) / dt
-        cs[3 + j] = i_d
-        u = command_for_current(c, ao, i_d, di_d, x[6 + j], x[3 + j], kc)
-        u_sat = command_clip(c, ao, u)
-        # np.isclose(u, u_sat) (rtol 1e-5, atol 1e-8) and |i_d| below the current limit.
-        free = abs(u - u_sat) <= 1e-8 + 1e-5 * abs(u_sat) and abs(i_d) < il
-        if free:
-            cs[j] = cs[j] + dt * (rq[j] - x[j])
-        else:
-            cs[j] = cs[j] + dt * 0.0
+        i_ff, u_ff = feedforward(m, j, rqd[j], rqdd[j]) if c[_C_FF] != 0.0 else (0.0, 0.0)
+        k = _C_K + 4 * j
+        u = (c[k] * (rq[j] - x[j]) + c[k + 1] * (rqd[j] - x[3 + j])
+             + c[k + 2] * (i_ff - x[6 + j]) + u_ff)
+        v[j] = clip(u, c[_C_VL + j]) if c[_C_HAS_VL] != 0.0 else u
+
+
+@nb.njit(cache=True)
+def lqi_step(c, x, rq, rqd, rqdd, dt, s, v):
+    """LQI into ``v`` (3,): per axis ``u = u_ff - K [q - r, q' - r', i - i_ff, z]``, clipped to
+    the command limit; the integrator ``z`` (state ``integral``) advances by forward Euler,
+    ``z += dt (e + (u - u_sat) / (k4 T_t))`` with ``e = q - r``: back-calculation, which drives
+    ``z`` back while the drive saturates so that ``u`` settles ``k4 T_t |e|`` beyond the limit
+    instead of winding up (``T_t`` the tracking time)."""
+    m = c[_C_MODEL:_C_MODEL + N_PARAMS]
+    for j in range(3):
+        i_ff, u_ff = feedforward(m, j, rqd[j], rqdd[j]) if c[_C_FF] != 0.0 else (0.0, 0.0)
+        k = _C_K + 4 * j
+        e = x[j] - rq[j]
+        u = u_ff - (c[k] * e + c[k + 1] * (x[3 + j] - rqd[j]) + c[k + 2] * (x[6 + j] - i_ff)
+                    + c[k + 3] * s[_S_Z + j])
+        u_sat = clip(u, c[_C_VL + j])
+        s[_S_Z + j] += dt * (e + (u - u_sat) / (c[k + 3] * c[_C_TT]))
         v[j] = u_sat
-    cs[6] = 1.0
 
 
-def pack_controller(ctl) -> np.ndarray:
-    """The controller row (:data:`CONTROLLER`) of a Python controller block (StateFeedback,
-    IntegralStateFeedback, ComputedTorque)."""
-    from .computed_torque import ComputedTorque
-    from .state_feedback import IntegralStateFeedback, StateFeedback
-
-    vals: dict = {f.name: np.zeros(f.length) for f in CONTROLLER.fields}
-    if isinstance(ctl, ComputedTorque):
-        vals.update(kind=_KIND_COMPUTED_TORQUE, kd=ctl.kd, kp=ctl.kp, ki=ctl.ki, kc=ctl.kc,
-                    model=pack(ctl.model))
-        return CONTROLLER.pack(vals)
-    if isinstance(ctl, IntegralStateFeedback):
-        vals.update(kind=_KIND_LQI, gains=ctl.K.ravel(), has_command_limit=1.0,
-                    command_limit=ctl.voltage_limit, tracking_time=ctl.tracking_time_s)
-    elif isinstance(ctl, StateFeedback):
-        k = np.zeros((3, 4))
-        k[:, :3] = ctl.K
-        vals.update(kind=_KIND_STATE_FEEDBACK, gains=k.ravel())
-        if ctl.voltage_limit is not None:
-            vals.update(has_command_limit=1.0, command_limit=ctl.voltage_limit)
+@nb.njit(cache=True)
+def computed_torque_step(c, x, rq, rqd, rqdd, dt, s, v):
+    """Computed torque into ``v`` (3,) (see :mod:`spheresim.control.computed_torque`): the
+    outer PID's acceleration ``a``, the model's inverse dynamics ``tau = (M + n^2 J_r) a + h +
+    G + D q'`` (each ring alone at its home inertia when the model is uncoupled), the current
+    demand ``i_d`` (clipped to the current limit) and the inner current loop's command, clipped
+    by the drive. The integral of ``r - q`` advances only while neither the command nor the
+    current demand is at its limit (conditional integration)."""
+    m = c[_C_MODEL:_C_MODEL + N_PARAMS]
+    kd, kp, ki, kc = c[_C_KD], c[_C_KP], c[_C_KI], c[_C_KC]
+    a0 = rqdd[0] + kd * (rqd[0] - x[3]) + kp * (rq[0] - x[0]) + ki * s[_S_Z]
+    a1 = rqdd[1] + kd * (rqd[1] - x[4]) + kp * (rq[1] - x[1]) + ki * s[_S_Z + 1]
+    a2 = rqdd[2] + kd * (rqd[2] - x[5]) + kp * (rq[2] - x[2]) + ki * s[_S_Z + 2]
+    if is_coupled(m):
+        m00, m01, m02, m11, m12, m22, h0, h1, h2, g0, g1, g2 = rigid_terms(
+            m, x[0], x[1], x[2], x[3], x[4], x[5])
+        tau0 = m00 * a0 + m01 * a1 + m02 * a2 + h0 + g0
+        tau1 = m01 * a0 + m11 * a1 + m12 * a2 + h1 + g1
+        tau2 = m02 * a0 + m12 * a1 + m22 * a2 + h2 + g2
     else:
-        raise InputError(f"controller {type(ctl).__name__} has no compiled form; expected "
-                         "StateFeedback, IntegralStateFeedback or ComputedTorque")
-    ff = ctl.feedforward
-    if ff is not None:
-        vals.update(feedforward=1.0, model=pack(ff.plant))
-    return CONTROLLER.pack(vals)
+        tau0, tau1, tau2 = home_inertia(m, 0) * a0, home_inertia(m, 1) * a1, home_inertia(m, 2) * a2
+    first = s[_S_HAS] == 0.0
+    for j in range(3):
+        tau = (tau0 if j == 0 else (tau1 if j == 1 else tau2)) + damping(m, j) * x[3 + j]
+        ao = actuator_offset(j)
+        i_d = current_for_ring_torque(m, ao, tau)
+        di_d = 0.0 if first else (i_d - s[_S_ID + j]) / dt
+        s[_S_ID + j] = i_d
+        u = command_for_current(m, ao, i_d, di_d, x[6 + j], x[3 + j], kc)
+        u_sat = command_clip(m, ao, u)
+        if u_sat == u and abs(i_d) < current_limit(m, ao):
+            s[_S_Z + j] += dt * (rq[j] - x[j])
+        v[j] = u_sat
+    s[_S_HAS] = 1.0
 
 
-class CompiledController:
-    """A controller block (what :func:`make_controller` builds) as one compiled call, with the
-    Python block's interface: ``step(t, x, ref, dt) -> volts`` and ``reset()``.
+@nb.njit(cache=True)
+def control_step(c, x, rq, rqd, rqdd, dt, s, v):
+    """One controller period of the row ``c`` (:data:`CONTROLLER`): the actuators' commands (V
+    or A per axis) into ``v`` (3,) for the plant state ``x`` (9,: angles rad, rates rad/s,
+    currents A) and the reference ``rq``, ``rqd``, ``rqdd`` (3,: rad, rad/s, rad/s²) held over
+    the period ``dt`` (s); ``s`` the controller's state (:data:`CONTROLLER_STATE`)."""
+    kind = c[_C_KIND]
+    if kind == KIND_STATE_FEEDBACK:
+        state_feedback_step(c, x, rq, rqd, rqdd, v)
+    elif kind == KIND_LQI:
+        lqi_step(c, x, rq, rqd, rqdd, dt, s, v)
+    else:
+        computed_torque_step(c, x, rq, rqd, rqdd, dt, s, v)
 
-    The real-time loop, ``fly`` and the report use it because, on a small shared machine, the
-    Python blocks cost 0.1-1 ms per call in numpy overhead on 3-vectors (computed torque: the
-    mass matrix and bias torques), most of a 1 kHz period; it is the batch engine's arithmetic,
-    checked against the Python block in the tests.
+
+def _vec3(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=float)
+
+
+class ControllerBlock:
+    """A controller block: its packed row (:data:`CONTROLLER`, constant), its state
+    (:data:`CONTROLLER_STATE`) and :func:`control_step`.
+
+    ``step(t, x, ref, dt) -> commands`` and ``reset()`` are the interface the single-run
+    simulation, ``fly``'s readable oracle and the real-time loop use; ``row`` is what the batch
+    engine packs. Subclasses design the gains and pack the row once, at construction (their
+    attributes are then fixed).
     """
 
-    def __init__(self, controller) -> None:
-        self.name = getattr(controller, "name", type(controller).__name__)
-        self._c = pack_controller(controller)
-        self._cs = np.zeros(8)
+    def __init__(self, row: np.ndarray, *, name: str) -> None:
+        if np.shape(row) != (N_CONTROLLER,):
+            raise ValueError(f"controller row has shape {np.shape(row)}; "
+                             f"expected ({N_CONTROLLER},)")
+        self.name = name
+        self.row = np.ascontiguousarray(row, dtype=float)
+        self.state = np.zeros(N_CONTROLLER_STATE)
+        self._sealed = True
+
+    def __setattr__(self, key: str, value) -> None:
+        # The row is packed once: a design attribute changed afterwards (gains, model, limits)
+        # would silently not reach the law. Build a new block instead.
+        if getattr(self, "_sealed", False):
+            raise AttributeError(f"{type(self).__name__}.{key} is fixed when the controller is "
+                                 "built (its packed row would not follow); build a new one")
+        object.__setattr__(self, key, value)
 
     def reset(self) -> None:
         """Clear the controller's state (integrators, current-demand history)."""
-        self._cs[:] = 0.0
+        self.state[:] = 0.0
 
     def step(self, t: float, x: np.ndarray, ref, dt: float) -> np.ndarray:
-        """Commanded voltages (V) for state ``x`` (9,) and ``ref`` (``q``, ``qd``, ``qdd``)."""
+        """The actuators' commands (3,: V for DC motors, A for servo drives) for the plant
+        state ``x`` (9,) and ``ref`` (``q``, ``qd``, ``qdd``: rad, rad/s, rad/s²), ``dt`` (s)
+        the controller period. ``t`` (s) is not used by these laws (time-invariant)."""
         v = np.empty(3)
-        control_step(self._c, np.ascontiguousarray(x, dtype=float),
-                     np.ascontiguousarray(ref.q, dtype=float),
-                     np.ascontiguousarray(ref.qd, dtype=float),
-                     np.ascontiguousarray(ref.qdd, dtype=float), float(dt), self._cs, v)
+        control_step(self.row, _vec3(x), _vec3(ref.q), _vec3(ref.qd), _vec3(ref.qdd),
+                     float(dt), self.state, v)
         return v
+
+
+class CompiledController(ControllerBlock):
+    """A second instance of a controller block, with its own state and the same row (every
+    controller block is compiled; the real-time loop keeps its own copy this way)."""
+
+    def __init__(self, controller: ControllerBlock) -> None:
+        super().__init__(controller.row, name=controller.name)

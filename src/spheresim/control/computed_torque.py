@@ -12,6 +12,9 @@ the actuator's command (:func:`spheresim.model.actuators.command_for_current`): 
 voltage ``V = R i_d + Ke n qd + L (di_d/dt + kc (i_d - i))``, a servo drive's current demand
 ``i_c = i_d + tau_i (di_d/dt + kc (i_d - i))``. The coupling torques between
 the rings are thus cancelled by the model instead of being fought by the feedback.
+
+The law is :func:`spheresim.control.compiled.computed_torque_step`; the block here derives
+the gains from the settings and packs them with the model once.
 """
 
 from __future__ import annotations
@@ -20,14 +23,14 @@ import math
 
 import numpy as np
 
-from ..model.dynamics import bias_torques, gravity_torques, mass_matrix
+from ..model.kernel import pack
 from ..model.plant import Plant
-from .base import Reference
+from .compiled import CONTROLLER, KIND_COMPUTED_TORQUE, ControllerBlock
 
 __all__ = ["ComputedTorque"]
 
 
-class ComputedTorque:
+class ComputedTorque(ControllerBlock):
     """Computed-torque controller with an inner current loop.
 
     Parameters
@@ -45,7 +48,6 @@ class ComputedTorque:
     def __init__(self, model: Plant, *, natural_frequency_rad_s: float = 12.0,
                  damping_ratio: float = 1.0, integral_rate_rad_s: float = 3.0,
                  current_bandwidth_rad_s: float = 400.0, name: str = "computed-torque") -> None:
-        self.name = name
         self.model = model
         wn, z, p = natural_frequency_rad_s, damping_ratio, integral_rate_rad_s
         # (s^2 + 2 z wn s + wn^2)(s + p) = s^3 + kd s^2 + kp s + ki
@@ -53,40 +55,11 @@ class ComputedTorque:
         self.kp = wn**2 + 2 * z * wn * p
         self.ki = wn**2 * p
         self.kc = current_bandwidth_rad_s
-        self.integral = np.zeros(3)
-        self._i_prev: np.ndarray | None = None
-
-    def reset(self) -> None:
-        """Clear the integrator and the current-demand history."""
-        self.integral = np.zeros(3)
-        self._i_prev = None
-
-    def desired_torque(self, x: np.ndarray, ref: Reference) -> np.ndarray:
-        """Ring torques (N·m) the model says produce the outer loop's acceleration."""
-        q, qd = x[0:3], x[3:6]
-        e = ref.q - q
-        a = ref.qdd + self.kd * (ref.qd - qd) + self.kp * e + self.ki * self.integral
-        rig = self.model.rigid
-        if not self.model.coupled:  # a model without coupling: each ring alone, as at home
-            return self.model.home_inertia * a + rig.damping * qd
-        m = mass_matrix(rig, q) + np.diag(self.model.motors.reflected_inertia)
-        return m @ a + bias_torques(rig, q, qd) + gravity_torques(rig, q) + rig.damping * qd
-
-    def step(self, t: float, x: np.ndarray, ref: Reference, dt: float) -> np.ndarray:
-        """The actuators' commands (V or A), clipped to the drive's range."""
-        mot = self.model.motors
-        qd, i = x[3:6], x[6:9]
-        tau = self.desired_torque(x, ref)
-        i_d = tau / (mot.gear_ratio * mot.torque_constant)
-        i_d = np.clip(i_d, -mot.current_limit, mot.current_limit)
-        di_d = np.zeros(3) if self._i_prev is None else (i_d - self._i_prev) / dt
-        self._i_prev = i_d
-        v = mot.command_for_current(i_d, di_d, i, qd, self.kc)
-        v_sat = mot.applied_command(v)
-        # Anti-windup: integrate only while the drive is not saturated (conditional integration).
-        free = np.isclose(v, v_sat) & (np.abs(i_d) < mot.current_limit)
-        self.integral = self.integral + dt * np.where(free, ref.q - x[0:3], 0.0)
-        return v_sat
+        row = CONTROLLER.pack(
+            kind=KIND_COMPUTED_TORQUE, gains=np.zeros(12), feedforward=0.0,
+            has_command_limit=0.0, command_limit=np.zeros(3), tracking_time=0.0,
+            kd=self.kd, kp=self.kp, ki=self.ki, kc=self.kc, model=pack(model))
+        super().__init__(row, name=name)
 
     @staticmethod
     def error_poles(natural_frequency_rad_s: float, damping_ratio: float,

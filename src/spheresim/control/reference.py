@@ -1,16 +1,37 @@
-"""Reference generators: the thesis' step scenario and a linear reference model (prefilter)
-that turns a step into a smooth trajectory with rates and accelerations for feed-forward."""
+"""Reference generators: the thesis' step scenario and the prefilter that turns a step into a
+trajectory the machine can follow, with rates and accelerations for feed-forward.
+
+The prefilter is one compiled law, :func:`prefilter_step` (shaper, then smoothing filter), on
+its row (:data:`PREFILTER`) and state (:data:`PREFILTER_STATE`). :class:`ReferenceModel` (the
+smoothing filter alone) and :class:`ShapedReference` (shaper + optional smoothing) design and
+pack the row once and call it per period; the batch engine runs the same function on the same
+row."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 from scipy.linalg import expm
 
+from ..blocks import Field, Layout
+from ..errors import InputError
 from .base import Reference
+from .shaping import (
+    N_SHAPER,
+    N_SHAPER_STATE,
+    SHAPER,
+    SHAPER_STATE,
+    AxisLimits,
+    shaper_reset,
+    shaper_step,
+)
 
-__all__ = ["ReferenceModel", "ShapedReference", "StepScenario"]
+__all__ = ["N_PREFILTER", "N_PREFILTER_STATE", "PREFILTER", "PREFILTER_STATE",
+           "ReferenceModel", "ShapedReference", "StepScenario", "prefilter_reset",
+           "prefilter_step"]
 
 
 @dataclass(frozen=True)
@@ -30,73 +51,156 @@ class StepScenario:
         return np.where(t >= np.asarray(self.step_times_s), np.asarray(self.amplitude_rad), 0.0)
 
 
-@dataclass
-class ReferenceModel:
-    """Per-axis all-pole filter with unit DC gain and the given poles (rad/s), stepped exactly
-    (zero-order hold on the target). ``poles`` is (n,) for all axes or (3, n), one row per
-    axis. Its state gives the smooth reference, its rate and its acceleration; a reference model
-    with the pole-placement poles reproduces the nominal pole-placement step response."""
+#: The prefilter's constant parameters: which stages run, the shaper's limits, the smoothing
+#: filter's exact discretisation.
+PREFILTER = Layout("prefilter", [
+    Field("mode", unit="-", doc="bit 1: shaper, bit 2: smoothing filter", lower=0, upper=3),
+    Field("shaper", 1, "", "the shaper's limits (zeros without shaper)", sub=SHAPER),
+    Field("smoothing_ad", 27, "-", "smoothing filter: exact discretisation Ad (3 x 3 x 3)"),
+    Field("smoothing_bd", 9, "-", "smoothing filter: Bd (3 x 3)"),
+])
+N_PREFILTER = len(PREFILTER)
 
-    poles: np.ndarray
-    dt_s: float
-    state: np.ndarray = field(init=False)
+#: The prefilter's state, changed in place by :func:`prefilter_step`.
+PREFILTER_STATE = Layout("prefilter_state", [
+    Field("shaper", 1, "", "the shaper's state", sub=SHAPER_STATE),
+    Field("smoothing", 9, "rad, rad/s, rad/s^2",
+          "smoothing filter state per axis (3 x angle, rate, acceleration)"),
+])
+N_PREFILTER_STATE = len(PREFILTER_STATE)
+_P_MODE = PREFILTER.offset("mode")
+_P_SHAPER, _P_AD, _P_BD = (PREFILTER.offset(n) for n in ("shaper", "smoothing_ad",
+                                                          "smoothing_bd"))
+_PS_SHAPER, _PS_SM = PREFILTER_STATE.offset("shaper"), PREFILTER_STATE.offset("smoothing")
+_SQ, _SQD = SHAPER_STATE.offset("q"), SHAPER_STATE.offset("qd")
+_SQDD = SHAPER_STATE.offset("qdd")
 
-    def __post_init__(self) -> None:
-        poles = np.atleast_2d(np.asarray(self.poles))
-        if poles.shape[0] == 1:
-            poles = np.repeat(poles, 3, axis=0)
-        n = poles.shape[1]
-        self._ad = np.zeros((3, n, n))
-        self._bd = np.zeros((3, n))
+
+@nb.njit(cache=True)
+def prefilter_reset(r, q0, st):
+    """The prefilter state ``st`` (:data:`PREFILTER_STATE`) at rest at ``q0`` (3,, rad)."""
+    for i in range(st.shape[0]):
+        st[i] = 0.0
+    shaper_reset(st[_PS_SHAPER:_PS_SHAPER + N_SHAPER_STATE], q0, np.zeros(3))
+    for j in range(3):
+        st[_PS_SM + 3 * j] = q0[j]
+
+
+@nb.njit(cache=True)
+def prefilter_step(r, tgt, dt, st, rq, rqd, rqdd):
+    """One period ``dt`` (s) of the prefilter row ``r`` (:data:`PREFILTER`) towards ``tgt``
+    (3,, rad): the reference at the period's start into ``rq``, ``rqd`` and the acceleration
+    held over the period into ``rqdd``; the state ``st`` (:data:`PREFILTER_STATE`) advanced.
+
+    Without stages the reference is the target (no rate, no acceleration). The shaper
+    (:func:`~spheresim.control.shaping.shaper_step`) comes first; the smoothing filter follows
+    its angle and is advanced exactly (zero-order hold: ``s <- Ad s + Bd u`` per axis)."""
+    mode = int(r[_P_MODE])
+    if mode == 0:
         for j in range(3):
-            coeffs = np.real(np.poly(poles[j]))  # s^n + a1 s^(n-1) + ... + an
-            a = np.zeros((n, n))
-            a[:-1, 1:] = np.eye(n - 1)  # states: r, r', r'', ...
-            a[-1, :] = -coeffs[:0:-1]
-            b = np.zeros(n)
-            b[-1] = coeffs[-1]
-            # Exact discretisation of the ZOH system (Van Loan block exponential).
-            blk = np.zeros((n + 1, n + 1))
-            blk[:n, :n] = a
-            blk[:n, n] = b
-            e = expm(blk * self.dt_s)
-            self._ad[j], self._bd[j] = e[:n, :n], e[:n, n]
-        self.state = np.zeros((3, n))
+            rq[j], rqd[j], rqdd[j] = tgt[j], 0.0, 0.0
+        return
+    u0, u1, u2 = tgt[0], tgt[1], tgt[2]
+    if mode & 1:
+        sh = st[_PS_SHAPER:_PS_SHAPER + N_SHAPER_STATE]
+        for j in range(3):
+            rq[j], rqd[j] = sh[_SQ + j], sh[_SQD + j]
+        shaper_step(r[_P_SHAPER:_P_SHAPER + N_SHAPER], tgt, dt, sh)
+        if not (mode & 2):
+            for j in range(3):
+                rqdd[j] = sh[_SQDD + j]
+            return
+        u0, u1, u2 = sh[_SQ], sh[_SQ + 1], sh[_SQ + 2]
+    for j in range(3):
+        o = _PS_SM + 3 * j
+        s0, s1, s2 = st[o], st[o + 1], st[o + 2]
+        rq[j], rqd[j], rqdd[j] = s0, s1, s2
+        u = u0 if j == 0 else (u1 if j == 1 else u2)
+        for k in range(3):
+            a = _P_AD + 9 * j + 3 * k
+            st[o + k] = r[a] * s0 + r[a + 1] * s1 + r[a + 2] * s2 + r[_P_BD + 3 * j + k] * u
+
+
+class _Prefilter:
+    """A prefilter block: its row (:data:`PREFILTER`, constant), its state
+    (:data:`PREFILTER_STATE`) and :func:`prefilter_step` at the period ``dt_s`` (s)."""
+
+    def __init__(self, row: np.ndarray, dt_s: float) -> None:
+        if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0):
+            raise InputError(f"dt_s = {dt_s!r}; expected a positive period (s)")
+        self.row = row
+        self.dt_s = float(dt_s)
+        self.state = np.zeros(N_PREFILTER_STATE)
+
+    def reset(self, q0: np.ndarray | None = None) -> None:
+        """Start at rest at ``q0`` (rad; zeros if omitted)."""
+        q = np.zeros(3) if q0 is None else np.ascontiguousarray(q0, dtype=float)
+        prefilter_reset(self.row, q, self.state)
+
+    def step(self, target: np.ndarray) -> Reference:
+        """Advance one period towards ``target`` (rad); the reference at the period's start,
+        with the acceleration held over the period."""
+        q, qd, qdd = np.empty(3), np.empty(3), np.empty(3)
+        prefilter_step(self.row, np.ascontiguousarray(target, dtype=float), self.dt_s,
+                       self.state, q, qd, qdd)
+        return Reference(q=q, qd=qd, qdd=qdd)
+
+
+def _smoothing_matrices(poles: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per axis, the exact ZOH discretisation (Ad (3, 3), Bd (3,)) of the all-pole filter with
+    unit DC gain and these 3 poles, in the states (r, r', r'')."""
+    ad, bd = np.zeros((3, 3, 3)), np.zeros((3, 3))
+    for j in range(3):
+        coeffs = np.real(np.poly(poles[j]))  # s^3 + a1 s^2 + a2 s + a3
+        a = np.zeros((3, 3))
+        a[:-1, 1:] = np.eye(2)
+        a[-1, :] = -coeffs[:0:-1]
+        b = np.zeros(3)
+        b[-1] = coeffs[-1]
+        # Exact discretisation of the ZOH system (Van Loan block exponential).
+        blk = np.zeros((4, 4))
+        blk[:3, :3] = a
+        blk[:3, 3] = b
+        e = expm(blk * dt_s)
+        ad[j], bd[j] = e[:3, :3], e[:3, 3]
+    return ad, bd
+
+
+class ReferenceModel(_Prefilter):
+    """Per-axis third-order all-pole filter with unit DC gain and the given poles (rad/s),
+    stepped exactly (zero-order hold on the target). ``poles`` is (3,) for all axes or (3, 3),
+    one row per axis. Its state gives the smooth reference, its rate and its acceleration; a
+    reference model with the pole-placement poles reproduces the nominal pole-placement step
+    response."""
+
+    def __init__(self, poles, dt_s: float) -> None:
+        p = np.atleast_2d(np.asarray(poles))
+        if p.shape[0] == 1:
+            p = np.repeat(p, 3, axis=0)
+        if p.shape != (3, 3) or not np.all(np.isfinite(p)) or np.any(np.real(p) >= 0):
+            raise InputError(f"poles = {poles!r}; expected 3 stable poles (rad/s, negative "
+                             "real part), for all axes or one row of 3 per axis")
+        self.poles = p
+        ad, bd = _smoothing_matrices(p, float(dt_s))
+        super().__init__(PREFILTER.pack(mode=2, shaper=np.zeros(N_SHAPER), smoothing_ad=ad,
+                                        smoothing_bd=bd), dt_s)
 
     @property
     def ad(self) -> np.ndarray:
-        """The exact zero-order-hold discretisation's state matrices, (3, n, n) one per axis
-        (``state[j] <- ad[j] @ state[j] + bd[j] * target[j]``); read-only view."""
-        v = self._ad.view()
-        v.setflags(write=False)
-        return v
+        """The exact zero-order-hold discretisation's state matrices, (3, 3, 3) one per axis
+        (``state[j] <- ad[j] @ state[j] + bd[j] * target[j]``)."""
+        return self.row[PREFILTER.slice("smoothing_ad")].reshape(3, 3, 3).copy()
 
     @property
     def bd(self) -> np.ndarray:
-        """The discretisation's input vectors, (3, n); read-only view (see :attr:`ad`)."""
-        v = self._bd.view()
-        v.setflags(write=False)
-        return v
-
-    def reset(self, q0: np.ndarray | None = None) -> None:
-        """Start at rest at ``q0`` (rad)."""
-        self.state = np.zeros_like(self.state)
-        if q0 is not None:
-            self.state[:, 0] = q0
-
-    def step(self, target: np.ndarray) -> Reference:
-        """Advance one period towards ``target`` (rad); the reference at the period's start."""
-        out = Reference(q=self.state[:, 0].copy(), qd=self.state[:, 1].copy(),
-                        qdd=self.state[:, 2].copy())
-        self.state = np.einsum("jkl,jl->jk", self._ad, self.state) + self._bd * np.reshape(
-            target, (3, 1))
-        return out
+        """The discretisation's input vectors, (3, 3) (see :attr:`ad`)."""
+        return self.row[PREFILTER.slice("smoothing_bd")].reshape(3, 3).copy()
 
 
-class ShapedReference:
-    """A reference the machine can follow: the rate- and acceleration-limited
-    :class:`~spheresim.control.shaping.ReferenceShaper`, optionally followed by a smoothing
-    :class:`ReferenceModel`.
+class ShapedReference(_Prefilter):
+    """A reference the machine can follow: the rate- and acceleration-limited shaper
+    (:mod:`spheresim.control.shaping`, limits ``limits``), optionally followed by a smoothing
+    :class:`ReferenceModel` (discretised at the same period ``dt_s``).
 
     Shaping comes first: the shaper turns a step into a move within the limits without
     overshoot, and a critically damped smoothing filter (non-negative impulse response of unit
@@ -107,26 +211,19 @@ class ShapedReference:
     over it (the convention of :class:`ReferenceModel`), exactly consistent for feed-forward.
     """
 
-    def __init__(self, shaper, dt_s: float, smoothing: ReferenceModel | None = None) -> None:
-        self.shaper = shaper
-        self.dt_s = dt_s
+    def __init__(self, limits: AxisLimits, dt_s: float,
+                 smoothing: ReferenceModel | None = None) -> None:
+        if not isinstance(limits, AxisLimits):
+            raise InputError(f"limits: expected AxisLimits, got {type(limits).__name__}")
+        if smoothing is not None and smoothing.dt_s != dt_s:
+            raise InputError(f"smoothing filter discretised for {smoothing.dt_s} s; expected "
+                             f"the shaper's period dt_s = {dt_s} s")
+        self.limits = limits
         self.smoothing = smoothing
-
-    @property
-    def capability_exceeded(self) -> np.ndarray:
-        """Per axis: the shaped reference departed from the target on the last step."""
-        return self.shaper.capability_exceeded
-
-    def reset(self, q0: np.ndarray | None = None) -> None:
-        """Start at rest at ``q0`` (rad)."""
-        self.shaper.reset(q0)
-        if self.smoothing is not None:
-            self.smoothing.reset(q0)
-
-    def step(self, target: np.ndarray) -> Reference:
-        """Advance one period towards ``target`` (rad)."""
-        q, qd = self.shaper.q.copy(), self.shaper.qd.copy()
-        self.shaper.step(target, self.dt_s)
-        if self.smoothing is not None:
-            return self.smoothing.step(self.shaper.q)
-        return Reference(q=q, qd=qd, qdd=self.shaper.qdd.copy())
+        sm = PREFILTER.unpack(smoothing.row) if smoothing is not None else None
+        row = PREFILTER.pack(
+            mode=1 if sm is None else 3,
+            shaper=SHAPER.pack(rate_limit=limits.rate_rad_s, accel_limit=limits.accel_rad_s2),
+            smoothing_ad=np.zeros(27) if sm is None else sm["smoothing_ad"],
+            smoothing_bd=np.zeros(9) if sm is None else sm["smoothing_bd"])
+        super().__init__(row, dt_s)

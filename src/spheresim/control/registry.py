@@ -8,7 +8,10 @@ Everything that offers a choice of controller reads this table: ``spheresim fly 
 line's parser stays fast; builders are named as ``"module:function"`` and imported on use.
 
 A builder is called as ``builder(machine, *, dt_s, spec, q_diag, r, lqi_q_diag, lqi_q_integral,
-model, digital)`` and returns ``(controller block, prefilter or None)``.
+model, digital, model_coupled, settings)`` (``settings`` a dict of its entry's ``settings``) and
+returns ``(controller block, prefilter or None)``: a
+:class:`~spheresim.control.compiled.ControllerBlock` (a packed row stepped by the one compiled
+law) and a prefilter of :mod:`spheresim.control.reference`.
 """
 
 from __future__ import annotations

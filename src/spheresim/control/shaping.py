@@ -61,12 +61,14 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
+from ..blocks import Field, Layout
 from ..errors import InputError, MachineError
 from ..model.actuators import MotorSet, rate_limit
 from ..model.dynamics import RigidModel, mass_matrix
 from ..model.machine import Machine
 
-__all__ = ["AxisLimits", "ReferenceShaper", "axis_accel"]
+__all__ = ["N_SHAPER", "N_SHAPER_STATE", "SHAPER", "SHAPER_STATE", "AxisLimits",
+           "ReferenceShaper", "axis_accel", "shaper_reset", "shaper_step"]
 
 
 def _positive3(name: str, value: object) -> np.ndarray:
@@ -152,8 +154,63 @@ class AxisLimits:
         return cls(rate_rad_s=rate, accel_rad_s2=accel)
 
 
+#: The shaper's constant parameters: the per-axis limits (:class:`AxisLimits`).
+SHAPER = Layout("shaper", [
+    Field("rate_limit", 3, "rad/s", "largest |rate| of the reference", lower=0,
+          lower_open=True),
+    Field("accel_limit", 3, "rad/s^2", "largest |acceleration| of the reference", lower=0,
+          lower_open=True),
+])
+N_SHAPER = len(SHAPER)
+
+#: The shaper's state, changed in place by :func:`shaper_step`.
+SHAPER_STATE = Layout("shaper_state", [
+    Field("q", 3, "rad", "reference angle at the end of the last step"),
+    Field("qd", 3, "rad/s", "reference rate at the end of the last step"),
+    Field("qdd", 3, "rad/s^2", "acceleration over the last step"),
+    Field("previous_target", 3, "rad", "the last step's target (for the target rate)"),
+    Field("has_previous", unit="-", doc="1 once a target has been seen", lower=0, upper=1),
+])
+N_SHAPER_STATE = len(SHAPER_STATE)
+_S_VMAX, _S_AMAX = SHAPER.offset("rate_limit"), SHAPER.offset("accel_limit")
+_X_Q, _X_QD, _X_QDD = (SHAPER_STATE.offset(n) for n in ("q", "qd", "qdd"))
+_X_PREV, _X_HAS = SHAPER_STATE.offset("previous_target"), SHAPER_STATE.offset("has_previous")
+
+
+@nb.njit(cache=True)
+def shaper_reset(st, q0, qd0):
+    """The shaper state ``st`` (:data:`SHAPER_STATE`) at ``q0`` (rad) with rate ``qd0``
+    (rad/s), no target seen."""
+    for i in range(st.shape[0]):
+        st[i] = 0.0
+    for j in range(3):
+        st[_X_Q + j] = q0[j]
+        st[_X_QD + j] = qd0[j]
+
+
+@nb.njit(cache=True)
+def shaper_step(s, tgt, dt, st):
+    """One shaping step (the module docstring's algorithm) of ``dt`` (s) towards ``tgt`` (3,,
+    rad, the target at the end of the step): shaper row ``s`` (:data:`SHAPER`), state ``st``
+    (:data:`SHAPER_STATE`) advanced in place."""
+    has_prev = st[_X_HAS] != 0.0
+    for j in range(3):
+        vmax, amax = s[_S_VMAX + j], s[_S_AMAX + j]
+        rk = tgt[j]
+        rp = st[_X_PREV + j] if has_prev else rk
+        rd = min(vmax, max(-vmax, (rk - rp) / dt))  # the virtual target's rate
+        x, v = st[_X_Q + j], st[_X_QD + j]
+        a = axis_accel(x - (rk - rd * dt), v - rd, v, amax, vmax, dt)
+        st[_X_Q + j] = x + v * dt + 0.5 * a * dt * dt
+        st[_X_QD + j] = v + a * dt
+        st[_X_QDD + j] = a
+        st[_X_PREV + j] = rk
+    st[_X_HAS] = 1.0
+
+
 class ReferenceShaper:
-    """Rate- and acceleration-limited second-order tracking of joint targets, per axis.
+    """Rate- and acceleration-limited second-order tracking of joint targets, per axis: the
+    compiled :func:`shaper_step` on its row (:data:`SHAPER`, packed once) and state.
 
     Parameters
     ----------
@@ -192,6 +249,8 @@ class ReferenceShaper:
             raise InputError(f"tolerance_rad = {tolerance_rad!r}; expected a positive number")
         self.limits = limits
         self.tolerance_rad = float(tolerance_rad)
+        self.row = SHAPER.pack(rate_limit=limits.rate_rad_s, accel_limit=limits.accel_rad_s2)
+        self.state = np.zeros(N_SHAPER_STATE)
         self.reset(q0)
 
     def reset(self, q0: np.ndarray | None = None, qd0: np.ndarray | None = None) -> None:
@@ -201,23 +260,20 @@ class ReferenceShaper:
         for name, a in (("q0", q), ("qd0", qd)):
             if a.shape != (3,) or not np.all(np.isfinite(a)):
                 raise InputError(f"{name}: expected 3 finite numbers, got {a!r}")
-        self._x = [float(v) for v in q]
-        self._v = [float(v) for v in qd]
-        self._a = [0.0, 0.0, 0.0]
-        self._r_prev: list[float] | None = None
+        shaper_reset(self.state, q, qd)
         self.capability_exceeded = np.zeros(3, dtype=bool)
 
     @property
     def q(self) -> np.ndarray:
-        return np.array(self._x)
+        return self.state[_X_Q:_X_Q + 3].copy()
 
     @property
     def qd(self) -> np.ndarray:
-        return np.array(self._v)
+        return self.state[_X_QD:_X_QD + 3].copy()
 
     @property
     def qdd(self) -> np.ndarray:
-        return np.array(self._a)
+        return self.state[_X_QDD:_X_QDD + 3].copy()
 
     def step(self, q_target: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Advance by ``dt`` (s) towards ``q_target`` (rad, the target at the end of the step).
@@ -233,31 +289,18 @@ class ReferenceShaper:
             raise InputError(f"dt = {dt!r}; expected a positive time step (s)") from None
         if not (math.isfinite(dt) and dt > 0):
             raise InputError(f"dt = {dt!r}; expected a positive time step (s)")
-        r = np.asarray(q_target, dtype=float)
+        r = np.ascontiguousarray(q_target, dtype=float)
         if r.shape != (3,) or not np.all(np.isfinite(r)):
             raise InputError(f"q_target: expected 3 finite joint angles (rad), got {q_target!r}")
-        rk = [float(v) for v in r]
-        r_prev = self._r_prev if self._r_prev is not None else rk
-        exceeded = np.zeros(3, dtype=bool)
-        for j in range(3):
-            vmax = float(self.limits.rate_rad_s[j])
-            amax = float(self.limits.accel_rad_s2[j])
-            rd = min(vmax, max(-vmax, (rk[j] - r_prev[j]) / dt))
-            x, v = self._x[j], self._v[j]
-            a = axis_accel(x - (rk[j] - rd * dt), v - rd, v, amax, vmax, dt)
-            self._x[j] = x + v * dt + 0.5 * a * dt * dt
-            self._v[j] = v + a * dt
-            self._a[j] = a
-            exceeded[j] = abs(self._x[j] - rk[j]) > self.tolerance_rad
-        self._r_prev = rk
-        self.capability_exceeded = exceeded
+        shaper_step(self.row, r, dt, self.state)
+        self.capability_exceeded = np.abs(self.state[_X_Q:_X_Q + 3] - r) > self.tolerance_rad
         return self.q, self.qd, self.qdd
 
 
 @nb.njit(cache=True)
 def axis_accel(e: float, w: float, v: float, amax: float, vmax: float, h: float) -> float:
-    """Acceleration for one step of one axis (compiled; the batch engine, the Python shaper and
-    the runtime's reference guard all call this one law).
+    """Acceleration for one step of one axis (compiled; :func:`shaper_step` and the runtime's
+    reference guard call this one law).
 
     ``e``, ``w``: position and velocity relative to the virtual target at the start of the
     step; ``v``: absolute velocity; limits ``amax``, ``vmax``; step ``h``.

@@ -1,22 +1,26 @@
 """Batch engine: many closed-loop scenarios (machines, controllers, gains, maneuvers, initial
 states) in one compiled call, in parallel over the cores.
 
-The single-run path (:func:`spheresim.pipeline.simulate.simulate_closed_loop` with the Python
-controller blocks of :mod:`spheresim.control`) stays the readable reference; this module runs the
-same blocks as scalar numba code and is checked against it to 1e-9 (``tests/test_batch.py``).
+The blocks are those of the single-run path
+(:func:`spheresim.pipeline.simulate.simulate_closed_loop` with the controller blocks of
+:mod:`spheresim.control`): this module calls the same compiled laws
+(:func:`spheresim.control.compiled.control_step`,
+:func:`spheresim.control.reference.prefilter_step`, the plant's RK4) on the same packed rows;
+only the loop around them is its own (``tests/test_batch.py`` holds the two loops equal).
 
 How a batch runs
 ----------------
 1. Python, per scenario: the controller and its reference model are built by
    :func:`spheresim.control.factory.make_controller` (the design, python-control's numerics),
-   then *packed* into flat parameter rows: the plant (:func:`spheresim.model.kernel.pack`), the
-   controller (gains, feed-forward, limits, the computed-torque model) and the reference
-   (step times and amplitudes, shaper limits, the smoothing filter's exact discretisation).
+   and their rows taken: the plant (:func:`spheresim.model.kernel.pack`), the controller
+   block's ``row`` (gains, feed-forward, limits, the computed-torque model) and the reference
+   row (step times and amplitudes, and the prefilter block's ``row``: shaper limits, the
+   smoothing filter's exact discretisation).
    Designs are cached, so a batch of many initial states or maneuvers of one design designs
    once.
 2. One compiled call (``numba.prange`` over the scenarios): per scenario, the reference
-   (step target -> rate/acceleration-limited shaper -> critically damped smoothing, as
-   :class:`~spheresim.control.reference.ShapedReference` does), the controller (state feedback
+   (step target -> :func:`~spheresim.control.reference.prefilter_step`: rate/acceleration-
+   limited shaper -> critically damped smoothing), the controller (state feedback
    with feed-forward, LQI with back-calculation anti-windup, computed torque with its inner
    current loop) and the plant (RK4, held voltages) tick by tick, with running metrics (peaks,
    tracking errors, overshoot, settling) and, optionally, the whole trajectory.
@@ -41,11 +45,18 @@ import numba as nb
 import numpy as np
 
 from ..blocks import Field, Layout
-from ..control.compiled import N_CONTROLLER, control_step, pack_controller
+from ..control.compiled import N_CONTROLLER, N_CONTROLLER_STATE, control_step
 from ..control.factory import make_controller
-from ..control.reference import ReferenceModel, ShapedReference, StepScenario
+from ..control.reference import (
+    N_PREFILTER,
+    N_PREFILTER_STATE,
+    PREFILTER,
+    StepScenario,
+    prefilter_reset,
+    prefilter_step,
+)
 from ..control.registry import CONTROLLERS, controller_info
-from ..control.shaping import axis_accel
+from ..control.shaping import N_SHAPER
 from ..cueing import DEFAULT_CUEING
 from ..errors import InputError
 from ..model.actuators import command_clip, shaft_torque
@@ -75,24 +86,17 @@ __all__ = [
 # ----------------------------------------------------------------------------------------------
 # Parameter layouts (rows of float64).
 
-#: The reference row: the step scenario and the prefilter (shaper, smoothing filter).
+#: The reference row: the prefilter and the step scenario it filters.
 REFERENCE = Layout("reference", [
-    Field("mode", unit="-", doc="bit 1: shaper, bit 2: smoothing filter", lower=0, upper=3),
+    Field("prefilter", 1, "", "the prefilter (shaper, smoothing filter)", sub=PREFILTER),
     Field("step_times", 3, "s", "step time per axis"),
     Field("amplitudes", 3, "rad", "step amplitude per axis"),
-    Field("rate_limit", 3, "rad/s", "shaper rate limit (0 without shaper)", lower=0),
-    Field("accel_limit", 3, "rad/s^2", "shaper acceleration limit (0 without shaper)",
-          lower=0),
-    Field("smoothing_ad", 27, "-", "smoothing filter: exact discretisation Ad (3 x 3 x 3)"),
-    Field("smoothing_bd", 9, "-", "smoothing filter: Bd (3 x 3)"),
     Field("segment_end", 3, "s", "end of each axis' own step segment, for step metrics",
           finite=False),
 ])
 N_REFERENCE = len(REFERENCE)
-_R_MODE = REFERENCE.offset("mode")
+_R_PRE = REFERENCE.offset("prefilter")
 _R_TS, _R_AMP = REFERENCE.offset("step_times"), REFERENCE.offset("amplitudes")
-_R_VMAX, _R_AMAX = REFERENCE.offset("rate_limit"), REFERENCE.offset("accel_limit")
-_R_AD, _R_BD = REFERENCE.offset("smoothing_ad"), REFERENCE.offset("smoothing_bd")
 _R_SEG = REFERENCE.offset("segment_end")
 
 # Summary columns (per axis, (B, 3) each), in the order of the kernel's ``summ`` array.
@@ -105,60 +109,6 @@ _SUMMARY = ("peak_shaft_torque_Nm", "peak_current_A", "peak_voltage_V",
 # Compiled blocks.
 
 @nb.njit(cache=True)
-def _reference(r, tgt, dt, st, rq, rqd, rqdd):
-    """One period of the prefilter row ``r`` towards ``tgt`` (3,); the reference at the
-    period's start into rq, rqd, rqdd. ``st`` (22,): shaper angle [0:3], rate [3:6],
-    acceleration [6:9], previous target [9:12]; smoothing state (3 axes x angle, rate,
-    acceleration) [12:21]; whether a previous target exists [21]."""
-    mode = int(r[_R_MODE])
-    if mode == 0:
-        for j in range(3):
-            rq[j], rqd[j], rqdd[j] = tgt[j], 0.0, 0.0
-        return
-    q_in0, q_in1, q_in2 = tgt[0], tgt[1], tgt[2]
-    if mode & 1:
-        # ReferenceShaper.step (q, qd before the step; qdd of the step).
-        q_b = (st[0], st[1], st[2])
-        qd_b = (st[3], st[4], st[5])
-        has_prev = st[21] != 0.0
-        for j in range(3):
-            vmax, amax = r[_R_VMAX + j], r[_R_AMAX + j]
-            rk = tgt[j]
-            rp = st[9 + j] if has_prev else rk
-            rd = min(vmax, max(-vmax, (rk - rp) / dt))
-            xj, vj = st[j], st[3 + j]
-            a = axis_accel(xj - (rk - rd * dt), vj - rd, vj, amax, vmax, dt)
-            st[j] = xj + vj * dt + 0.5 * a * dt * dt
-            st[3 + j] = vj + a * dt
-            st[6 + j] = a
-            st[9 + j] = rk
-        st[21] = 1.0
-        if not (mode & 2):
-            for j in range(3):
-                rq[j], rqd[j], rqdd[j] = q_b[j], qd_b[j], st[6 + j]
-            return
-        q_in0, q_in1, q_in2 = st[0], st[1], st[2]
-    # ReferenceModel.step: output the state, then advance it exactly (Ad, Bd per axis).
-    for j in range(3):
-        s0, s1, s2 = st[12 + 3 * j], st[13 + 3 * j], st[14 + 3 * j]
-        rq[j], rqd[j], rqdd[j] = s0, s1, s2
-        u = q_in0 if j == 0 else (q_in1 if j == 1 else q_in2)
-        for k in range(3):
-            o = _R_AD + 9 * j + 3 * k
-            st[12 + 3 * j + k] = (r[o] * s0 + r[o + 1] * s1 + r[o + 2] * s2
-                                  + r[_R_BD + 3 * j + k] * u)
-
-
-@nb.njit(cache=True)
-def _reset_reference(r, q0, st):
-    for i in range(st.shape[0]):
-        st[i] = 0.0
-    for j in range(3):
-        st[j] = q0[j]
-        st[12 + 3 * j] = q0[j]
-
-
-@nb.njit(cache=True)
 def _run_one(p, c, r, x0, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf):
     """One step scenario; trajectories into xs (n, 9), vs (n, 3), refs (n, 9), tgts (n, 3)
     when ``rec``; running metrics into summ (7, 3); final state into xf (9,)."""
@@ -169,13 +119,14 @@ def _run_one(p, c, r, x0, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf):
     k4 = np.empty(9)
     tmp = np.empty(9)
     v = np.zeros(3)
-    cs = np.zeros(8)
-    st = np.zeros(22)
+    cs = np.zeros(N_CONTROLLER_STATE)
+    st = np.zeros(N_PREFILTER_STATE)
+    pre = r[_R_PRE:_R_PRE + N_PREFILTER]
     tgt = np.zeros(3)
     rq = np.zeros(3)
     rqd = np.zeros(3)
     rqdd = np.zeros(3)
-    _reset_reference(r, x0, st)
+    prefilter_reset(pre, x0, st)
     for i in range(7):
         for j in range(3):
             summ[i, j] = 0.0
@@ -187,7 +138,7 @@ def _run_one(p, c, r, x0, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf):
         t = k * dt
         for j in range(3):
             tgt[j] = r[_R_AMP + j] if t >= r[_R_TS + j] else 0.0
-        _reference(r, tgt, dt, st, rq, rqd, rqdd)
+        prefilter_step(pre, tgt, dt, st, rq, rqd, rqdd)
         control_step(c, x, rq, rqd, rqdd, dt, cs, v)
         for j in range(3):
             v[j] = command_clip(p, actuator_offset(j), v[j])
@@ -260,7 +211,7 @@ def _fly_one(p, c, smp, h, xs, vs):
     k4 = np.empty(9)
     tmp = np.empty(9)
     v = np.zeros(3)
-    cs = np.zeros(8)
+    cs = np.zeros(N_CONTROLLER_STATE)
     rq = np.zeros(3)
     rqd = np.zeros(3)
     rqdd = np.zeros(3)
@@ -317,9 +268,6 @@ def _tick(p, c, x, rq, rqd, rqdd, dt, cs, out_x, out_v):
 
 #: Keys of ``BatchScenario.gains`` passed to :func:`make_controller`.
 _FACTORY_KEYS = ("spec", "q_diag", "r", "lqi_q_diag", "lqi_q_integral", "model", "digital")
-#: Extra keys per controller (computed-torque settings, the LQI anti-windup tracking time):
-#: the registry's ``settings``.
-_CT_KEYS = controller_info("computed-torque").settings
 
 
 @dataclass(frozen=True)
@@ -389,54 +337,32 @@ def _freeze(value: Any) -> Any:
 
 def build_controller(machine: Machine, controller: str, gains: Mapping[str, Any] | None = None,
                      *, dt_s: float, model_coupled: bool = True):
-    """The Python controller block and prefilter a batch scenario stands for: what
-    :func:`make_controller` builds, with the extra computed-torque / LQI settings applied.
-    Returns ``(controller, prefilter)``; the single-run path runs these."""
-    from ..control.computed_torque import ComputedTorque
-
+    """The controller block and prefilter a batch scenario stands for: what
+    :func:`make_controller` builds with the scenario's design keys and the controller's extra
+    settings (computed torque, LQI). Returns ``(controller, prefilter)``; the single-run path
+    runs these, the batch engine their rows."""
     gains = dict(gains or {})
     fkw = {k: gains[k] for k in _FACTORY_KEYS if k in gains}
-    ctl, pre = make_controller(controller, machine, dt_s=dt_s, **fkw)
-    if controller == "computed-torque":
-        ckw = {k: gains[k] for k in _CT_KEYS if k in gains}
-        model_machine = fkw.get("model") or machine
-        ctl = ComputedTorque(Plant.from_machine(model_machine, coupled=model_coupled),
-                             name=controller, **ckw)
-    if controller == "lqi" and "tracking_time_s" in gains:
-        ctl.tracking_time_s = float(gains["tracking_time_s"])
-    return ctl, pre
+    settings = {k: gains[k] for k in controller_info(controller).settings if k in gains}
+    return make_controller(controller, machine, dt_s=dt_s, model_coupled=model_coupled,
+                           settings=settings, **fkw)
 
 
 def pack_reference(pre, scenario: StepScenario) -> np.ndarray:
-    """The reference row (:data:`REFERENCE`): the step scenario and the prefilter (None,
-    ShapedReference or ReferenceModel with three states per axis)."""
-    vals: dict[str, Any] = {f.name: np.zeros(f.length) for f in REFERENCE.fields}
-    vals["step_times"] = scenario.step_times_s
-    vals["amplitudes"] = scenario.amplitude_rad
+    """The reference row (:data:`REFERENCE`): the step scenario and the prefilter (None, or a
+    block of :mod:`spheresim.control.reference` with its ``row``)."""
+    if pre is None:
+        row = PREFILTER.pack(mode=0, shaper=np.zeros(N_SHAPER), smoothing_ad=np.zeros(27),
+                             smoothing_bd=np.zeros(9))
+    else:
+        row = getattr(pre, "row", None)
+        if row is None or np.shape(row) != (N_PREFILTER,):
+            raise InputError(f"prefilter {type(pre).__name__} has no compiled form; expected "
+                             "None, ShapedReference or ReferenceModel")
     events = sorted(set(scenario.step_times_s)) + [math.inf]
-    vals["segment_end"] = [min(e for e in events if e > ts) for ts in scenario.step_times_s]
-    smoothing = None
-    mode = 0
-    if isinstance(pre, ShapedReference):
-        mode |= 1
-        vals["rate_limit"] = pre.shaper.limits.rate_rad_s
-        vals["accel_limit"] = pre.shaper.limits.accel_rad_s2
-        smoothing = pre.smoothing
-    elif isinstance(pre, ReferenceModel):
-        smoothing = pre
-    elif pre is not None:
-        raise InputError(f"prefilter {type(pre).__name__} has no compiled form; expected None, "
-                         "ShapedReference or ReferenceModel")
-    if smoothing is not None:
-        mode |= 2
-        # The exact discretisation the Python block computed.
-        ad, bd = smoothing.ad, smoothing.bd
-        if ad.shape != (3, 3, 3):
-            raise InputError(f"reference model with {ad.shape[1]} states per axis; the batch "
-                             "engine takes 3 (angle, rate, acceleration)")
-        vals["smoothing_ad"], vals["smoothing_bd"] = ad, bd
-    vals["mode"] = mode
-    return REFERENCE.pack(vals)
+    return REFERENCE.pack(
+        prefilter=row, step_times=scenario.step_times_s, amplitudes=scenario.amplitude_rad,
+        segment_end=[min(e for e in events if e > ts) for ts in scenario.step_times_s])
 
 
 @dataclass
@@ -484,7 +410,7 @@ def pack_batch(scenarios: Sequence[BatchScenario], *, dt_s: float = 1e-3) -> Pac
         if dkey not in designs:
             ctl, pre = build_controller(s.machine, s.controller, s.gains, dt_s=dt_s,
                                         model_coupled=s.model_coupled)
-            designs[dkey] = (pack_controller(ctl), pre)
+            designs[dkey] = (ctl.row, pre)
         cs[i], pre = designs[dkey]
         sc = s.scenario
         rkey = (dkey, _freeze(sc.step_times_s), _freeze(sc.amplitude_rad))
@@ -739,7 +665,7 @@ def simulate_maneuver_batch(runs: Sequence[ManeuverScenario], *,
         key = (r.machine, r.controller, _freeze(gains))
         if key not in designs:
             ctl, _ = build_controller(r.machine, r.controller, gains, dt_s=h)
-            designs[key] = pack_controller(ctl)
+            designs[key] = ctl.row
         cs[i] = designs[key]
     front_s = time.perf_counter() - wall0
     if b == 1:
@@ -776,8 +702,8 @@ class CompiledLoop:
 
     def __init__(self, plant: Plant, controller) -> None:
         self._p = pack(plant)
-        self._c = pack_controller(controller)
-        self._cs = np.zeros(8)
+        self._c = controller.row
+        self._cs = np.zeros(N_CONTROLLER_STATE)
         self._x = np.zeros(9)
         self._v = np.zeros(3)
 

@@ -23,7 +23,13 @@ from typing import Any
 
 import numpy as np
 
-from ..control.shaping import AxisLimits, ReferenceShaper, axis_accel
+from ..control.shaping import (
+    N_SHAPER,
+    N_SHAPER_STATE,
+    AxisLimits,
+    ReferenceShaper,
+    shaper_step,
+)
 from ..cueing import CueTarget, make_cueing
 from ..model.inverse_kinematics import InverseKinematics, joint_angles
 
@@ -102,7 +108,7 @@ class FrontEnd:
         """Call the compiled laws of the front half once (numba compiles, or loads from its
         cache, on the first call), so that a real-time loop does not pay for it in a tick."""
         joint_angles(np.eye(3), np.zeros(3))
-        axis_accel(0.1, 0.0, 0.0, 1.0, 1.0, 1e-3)
+        shaper_step(np.ones(N_SHAPER), np.zeros(3), 1e-3, np.zeros(N_SHAPER_STATE))
 
     def reset(self, sample: Any, *, q_anchor: np.ndarray | None = None) -> FrontStep:
         """Start on ``sample`` at rest: the cueing restarts, the joint angles are the solution

@@ -7,7 +7,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..control.compiled import CompiledController
 from ..control.factory import make_controller
 from ..control.reference import StepScenario
 from ..model.dynamics import coupling_split
@@ -50,19 +49,15 @@ def run_method(key: str, machine: Machine, scenario: StepScenario = StepScenario
     runs = {}
     gains = None
     for coupled in (True, False):
-        ctl, pre = make_controller(name, machine, dt_s=dt_s, model=model)
-        if name == "computed-torque":
-            # Without coupling in the plant, the controller's model has none either: the run
-            # is then the nominal tracking the coupled run is compared with.
-            ctl.model = Plant.from_machine(model, coupled=coupled)
-        else:
+        # Without coupling in the plant, the computed-torque controller's model has none
+        # either: the run is then the nominal tracking the coupled run is compared with.
+        ctl, pre = make_controller(name, machine, dt_s=dt_s, model=model, model_coupled=coupled)
+        if name != "computed-torque":
             from ..model.machine import AXES
 
             gains = {a: [float(v) for v in ctl.K[j]] for j, a in enumerate(AXES)}
         plant = FastPlant.from_machine(machine, coupled=coupled)
-        # The compiled twin of the block (the same law, equal to 1e-9 in tests/test_batch.py):
-        # the report's 12 runs take half the time.
-        runs[coupled] = simulate_closed_loop(plant, CompiledController(ctl), scenario.target,
+        runs[coupled] = simulate_closed_loop(plant, ctl, scenario.target,
                                              duration_s=scenario.duration_s, dt_s=dt_s,
                                              prefilter=pre)
     metrics = step_metrics(runs[True], runs[False], scenario.step_times_s,
