@@ -351,14 +351,11 @@ def build_controller(machine: Machine, controller: str, gains: Mapping[str, Any]
 def pack_reference(pre, scenario: StepScenario) -> np.ndarray:
     """The reference row (:data:`REFERENCE`): the step scenario and the prefilter (None, or a
     block of :mod:`spheresim.control.reference` with its ``row``)."""
-    if pre is None:
-        row = PREFILTER.pack(mode=0, shaper=np.zeros(N_SHAPER), smoothing_ad=np.zeros(27),
-                             smoothing_bd=np.zeros(9))
-    else:
-        row = getattr(pre, "row", None)
-        if row is None or np.shape(row) != (N_PREFILTER,):
-            raise InputError(f"prefilter {type(pre).__name__} has no compiled form; expected "
-                             "None, ShapedReference or ReferenceModel")
+    row = (PREFILTER.pack(mode=0, shaper=np.zeros(N_SHAPER), smoothing_ad=np.zeros(27),
+                          smoothing_bd=np.zeros(9)) if pre is None else getattr(pre, "row", None))
+    if row is None or np.shape(row) != (N_PREFILTER,):
+        raise InputError(f"prefilter {type(pre).__name__} has no compiled form; expected "
+                         "None, ShapedReference or ReferenceModel")
     events = sorted(set(scenario.step_times_s)) + [math.inf]
     return REFERENCE.pack(
         prefilter=row, step_times=scenario.step_times_s, amplitudes=scenario.amplitude_rad,
