@@ -220,8 +220,9 @@ class ControllerBlock:
 
     def __setattr__(self, key: str, value) -> None:
         # The row is packed once: a design attribute changed afterwards (gains, model, limits)
-        # would silently not reach the law. Build a new block instead.
-        if getattr(self, "_sealed", False):
+        # would silently not reach the law. Build a new block instead. (New attributes, e.g. a
+        # test's wrapper around ``step``, stay allowed.)
+        if getattr(self, "_sealed", False) and key in self.__dict__ and key != "name":
             raise AttributeError(f"{type(self).__name__}.{key} is fixed when the controller is "
                                  "built (its packed row would not follow); build a new one")
         object.__setattr__(self, key, value)
