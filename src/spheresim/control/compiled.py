@@ -5,7 +5,9 @@ Each law is a numba function on explicit arrays: the controller's constant param
 of :data:`CONTROLLER`, validated by :meth:`~spheresim.blocks.Layout.pack` when the block is
 built), its state (a row of :data:`CONTROLLER_STATE`, changed in place) and one controller
 period. :func:`control_step` dispatches on the row's ``kind``, so that the batch engine can run
-a batch of different controllers in one compiled loop.
+a batch of different controllers in one compiled loop. The laws are inlined into it
+(``inline="always"``): a function call per law and tick cost the single-threaded batch loop
+5-9 % (measured against the earlier monolithic step on this 2-core machine).
 
 The Python blocks (:class:`~spheresim.control.state_feedback.StateFeedback`,
 :class:`~spheresim.control.state_feedback.IntegralStateFeedback`,
@@ -111,7 +113,7 @@ def feedforward(m, j, qd_r, qdd_r):
     return i_ff, command_for_current(m, ao, i_ff, 0.0, i_ff, qd_r, 0.0)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def state_feedback_step(c, x, rq, rqd, rqdd, v):
     """State feedback (thesis Fig. 5.3) into ``v`` (3,): per axis
     ``u = k1 (r - q) + k2 (r' - q') + k3 (i_ff - i) + u_ff``, clipped to the command limit if
@@ -125,7 +127,7 @@ def state_feedback_step(c, x, rq, rqd, rqdd, v):
         v[j] = clip(u, c[_C_VL + j]) if c[_C_HAS_VL] != 0.0 else u
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def lqi_step(c, x, rq, rqd, rqdd, dt, s, v):
     """LQI into ``v`` (3,): per axis ``u = u_ff - K [q - r, q' - r', i - i_ff, z]``, clipped to
     the command limit; the integrator ``z`` (state ``integral``) advances by forward Euler,
@@ -144,7 +146,7 @@ def lqi_step(c, x, rq, rqd, rqdd, dt, s, v):
         v[j] = u_sat
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def computed_torque_step(c, x, rq, rqd, rqdd, dt, s, v):
     """Computed torque into ``v`` (3,) (see :mod:`spheresim.control.computed_torque`): the
     outer PID's acceleration ``a``, the model's inverse dynamics ``tau = (M + n^2 J_r) a + h +

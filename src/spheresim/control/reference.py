@@ -21,7 +21,6 @@ from ..errors import InputError
 from .base import Reference
 from .shaping import (
     N_SHAPER,
-    N_SHAPER_STATE,
     SHAPER,
     SHAPER_STATE,
     AxisLimits,
@@ -81,12 +80,12 @@ def prefilter_reset(r, q0, st):
     """The prefilter state ``st`` (:data:`PREFILTER_STATE`) at rest at ``q0`` (3,, rad)."""
     for i in range(st.shape[0]):
         st[i] = 0.0
-    shaper_reset(st[_PS_SHAPER:_PS_SHAPER + N_SHAPER_STATE], q0, np.zeros(3))
+    shaper_reset(st, _PS_SHAPER, q0, np.zeros(3))
     for j in range(3):
         st[_PS_SM + 3 * j] = q0[j]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def prefilter_step(r, tgt, dt, st, rq, rqd, rqdd):
     """One period ``dt`` (s) of the prefilter row ``r`` (:data:`PREFILTER`) towards ``tgt``
     (3,, rad): the reference at the period's start into ``rq``, ``rqd`` and the acceleration
@@ -102,15 +101,15 @@ def prefilter_step(r, tgt, dt, st, rq, rqd, rqdd):
         return
     u0, u1, u2 = tgt[0], tgt[1], tgt[2]
     if mode & 1:
-        sh = st[_PS_SHAPER:_PS_SHAPER + N_SHAPER_STATE]
         for j in range(3):
-            rq[j], rqd[j] = sh[_SQ + j], sh[_SQD + j]
-        shaper_step(r[_P_SHAPER:_P_SHAPER + N_SHAPER], tgt, dt, sh)
+            rq[j], rqd[j] = st[_PS_SHAPER + _SQ + j], st[_PS_SHAPER + _SQD + j]
+        shaper_step(r, _P_SHAPER, tgt, dt, st, _PS_SHAPER)
         if not (mode & 2):
             for j in range(3):
-                rqdd[j] = sh[_SQDD + j]
+                rqdd[j] = st[_PS_SHAPER + _SQDD + j]
             return
-        u0, u1, u2 = sh[_SQ], sh[_SQ + 1], sh[_SQ + 2]
+        u0, u1, u2 = (st[_PS_SHAPER + _SQ], st[_PS_SHAPER + _SQ + 1],
+                      st[_PS_SHAPER + _SQ + 2])
     for j in range(3):
         o = _PS_SM + 3 * j
         s0, s1, s2 = st[o], st[o + 1], st[o + 2]

@@ -178,34 +178,36 @@ _X_PREV, _X_HAS = SHAPER_STATE.offset("previous_target"), SHAPER_STATE.offset("h
 
 
 @nb.njit(cache=True)
-def shaper_reset(st, q0, qd0):
-    """The shaper state ``st`` (:data:`SHAPER_STATE`) at ``q0`` (rad) with rate ``qd0``
-    (rad/s), no target seen."""
-    for i in range(st.shape[0]):
-        st[i] = 0.0
+def shaper_reset(st, xo, q0, qd0):
+    """The shaper state at offset ``xo`` of ``st`` (:data:`SHAPER_STATE`) at ``q0`` (rad)
+    with rate ``qd0`` (rad/s), no target seen."""
+    for i in range(N_SHAPER_STATE):
+        st[xo + i] = 0.0
     for j in range(3):
-        st[_X_Q + j] = q0[j]
-        st[_X_QD + j] = qd0[j]
+        st[xo + _X_Q + j] = q0[j]
+        st[xo + _X_QD + j] = qd0[j]
 
 
-@nb.njit(cache=True)
-def shaper_step(s, tgt, dt, st):
+@nb.njit(cache=True, inline="always")
+def shaper_step(s, so, tgt, dt, st, xo):
     """One shaping step (the module docstring's algorithm) of ``dt`` (s) towards ``tgt`` (3,,
-    rad, the target at the end of the step): shaper row ``s`` (:data:`SHAPER`), state ``st``
-    (:data:`SHAPER_STATE`) advanced in place."""
-    has_prev = st[_X_HAS] != 0.0
+    rad, the target at the end of the step): the shaper row at offset ``so`` of ``s``
+    (:data:`SHAPER`), its state at offset ``xo`` of ``st`` (:data:`SHAPER_STATE`) advanced in
+    place. (Offsets rather than slices, as the actuator laws take theirs: the prefilter keeps
+    both inside its own row and state. Inlined into its callers, like the control laws.)"""
+    has_prev = st[xo + _X_HAS] != 0.0
     for j in range(3):
-        vmax, amax = s[_S_VMAX + j], s[_S_AMAX + j]
+        vmax, amax = s[so + _S_VMAX + j], s[so + _S_AMAX + j]
         rk = tgt[j]
-        rp = st[_X_PREV + j] if has_prev else rk
+        rp = st[xo + _X_PREV + j] if has_prev else rk
         rd = min(vmax, max(-vmax, (rk - rp) / dt))  # the virtual target's rate
-        x, v = st[_X_Q + j], st[_X_QD + j]
+        x, v = st[xo + _X_Q + j], st[xo + _X_QD + j]
         a = axis_accel(x - (rk - rd * dt), v - rd, v, amax, vmax, dt)
-        st[_X_Q + j] = x + v * dt + 0.5 * a * dt * dt
-        st[_X_QD + j] = v + a * dt
-        st[_X_QDD + j] = a
-        st[_X_PREV + j] = rk
-    st[_X_HAS] = 1.0
+        st[xo + _X_Q + j] = x + v * dt + 0.5 * a * dt * dt
+        st[xo + _X_QD + j] = v + a * dt
+        st[xo + _X_QDD + j] = a
+        st[xo + _X_PREV + j] = rk
+    st[xo + _X_HAS] = 1.0
 
 
 class ReferenceShaper:
@@ -260,7 +262,7 @@ class ReferenceShaper:
         for name, a in (("q0", q), ("qd0", qd)):
             if a.shape != (3,) or not np.all(np.isfinite(a)):
                 raise InputError(f"{name}: expected 3 finite numbers, got {a!r}")
-        shaper_reset(self.state, q, qd)
+        shaper_reset(self.state, 0, q, qd)
         self.capability_exceeded = np.zeros(3, dtype=bool)
 
     @property
@@ -292,7 +294,7 @@ class ReferenceShaper:
         r = np.ascontiguousarray(q_target, dtype=float)
         if r.shape != (3,) or not np.all(np.isfinite(r)):
             raise InputError(f"q_target: expected 3 finite joint angles (rad), got {q_target!r}")
-        shaper_step(self.row, r, dt, self.state)
+        shaper_step(self.row, 0, r, dt, self.state, 0)
         self.capability_exceeded = np.abs(self.state[_X_Q:_X_Q + 3] - r) > self.tolerance_rad
         return self.q, self.qd, self.qdd
 

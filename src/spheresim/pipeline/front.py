@@ -108,7 +108,7 @@ class FrontEnd:
         """Call the compiled laws of the front half once (numba compiles, or loads from its
         cache, on the first call), so that a real-time loop does not pay for it in a tick."""
         joint_angles(np.eye(3), np.zeros(3))
-        shaper_step(np.ones(N_SHAPER), np.zeros(3), 1e-3, np.zeros(N_SHAPER_STATE))
+        shaper_step(np.ones(N_SHAPER), 0, np.zeros(3), 1e-3, np.zeros(N_SHAPER_STATE), 0)
 
     def reset(self, sample: Any, *, q_anchor: np.ndarray | None = None) -> FrontStep:
         """Start on ``sample`` at rest: the cueing restarts, the joint angles are the solution
