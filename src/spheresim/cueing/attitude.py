@@ -60,7 +60,7 @@ from scipy.linalg import expm
 
 from ..errors import InputError
 from ..model.kinematics import rot_y
-from .params import AttitudeParams, CueingParams
+from .params import AttitudeParams, CueingParams, mode_params
 
 __all__ = [
     "AttitudeCueing",
@@ -380,14 +380,7 @@ class AttitudeCueing:
     mode = "attitude"
 
     def __init__(self, params: CueingParams | AttitudeParams | None = None) -> None:
-        if params is None:
-            params = AttitudeParams()
-        if isinstance(params, CueingParams):
-            params = params.attitude
-        if not isinstance(params, AttitudeParams):
-            raise InputError(
-                f"params: expected CueingParams or AttitudeParams, got {type(params).__name__}"
-            )
+        params = mode_params(params, AttitudeParams, "attitude")
         self.params = params
         self._yaw = _highpass(params.yaw_washout_order, params.yaw_washout_cutoff_rad_s,
                               params.yaw_washout_damping, 1)

@@ -90,7 +90,7 @@ from .attitude import (
     aircraft_orientation_BI,
     felt_gravity_direction_I,
 )
-from .params import CueingParams, MpcParams
+from .params import CueingParams, MpcParams, mode_params
 from .washout import _minimal_rotation
 
 __all__ = ["MpcCueing", "felt_gravity_directions"]
@@ -283,13 +283,7 @@ class MpcCueing:
 
     def __init__(self, params: CueingParams | MpcParams | None = None, *,
                  limits: Any = None) -> None:
-        if params is None:
-            params = MpcParams()
-        if isinstance(params, CueingParams):
-            params = params.mpc
-        if not isinstance(params, MpcParams):
-            raise InputError("params: expected CueingParams or MpcParams, got "
-                             f"{type(params).__name__}")
+        params = mode_params(params, MpcParams, "mpc")
         self.params = p = params
         self._rate = None if limits is None else np.asarray(limits.rate_rad_s, dtype=float)
         self._accel = None if limits is None else np.asarray(limits.accel_rad_s2, dtype=float)

@@ -12,7 +12,7 @@ import tomllib
 from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from ..errors import InputError
 
@@ -162,6 +162,24 @@ class CueingParams:
     specific_force: SpecificForceParams = SpecificForceParams()
     perceptual: PerceptualParams = PerceptualParams()
     mpc: MpcParams = MpcParams()
+
+
+_T = TypeVar("_T")
+
+
+def mode_params(params: Any, cls: type[_T], table: str) -> _T:
+    """The parameter table ``table`` (of class ``cls``) a cueing block was given: ``params``
+    itself, the table of a :class:`CueingParams`, or the defaults for None; anything else is an
+    :class:`~spheresim.errors.InputError` naming what was expected."""
+    if params is None:
+        return cls()
+    if isinstance(params, CueingParams):
+        params = getattr(params, table)
+    if not isinstance(params, cls):
+        raise InputError(f"params: expected CueingParams or {cls.__name__}, got "
+                         f"{type(params).__name__}")
+    return params
+
 
 
 # key -> (kind, constraint, what to say when it is violated)

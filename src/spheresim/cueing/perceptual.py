@@ -83,7 +83,7 @@ from .attitude import (
     _unit,
     aircraft_orientation_BI,
 )
-from .params import CueingParams, PerceptualParams
+from .params import CueingParams, PerceptualParams, mode_params
 from .washout import _minimal_rotation
 
 __all__ = ["PERCEPTUAL", "STATE", "PerceptualCueing", "limited_joint_rates", "perceptual_step"]
@@ -397,13 +397,7 @@ class PerceptualCueing:
 
     def __init__(self, params: CueingParams | PerceptualParams | None = None, *,
                  limits: Any = None) -> None:
-        if params is None:
-            params = PerceptualParams()
-        if isinstance(params, CueingParams):
-            params = params.perceptual
-        if not isinstance(params, PerceptualParams):
-            raise InputError("params: expected CueingParams or PerceptualParams, got "
-                             f"{type(params).__name__}")
+        params = mode_params(params, PerceptualParams, "perceptual")
         self.params = params
         inf = np.full(3, np.inf)
         self._par = PERCEPTUAL.pack(

@@ -41,7 +41,6 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InputError
 from ..model.kinematics import rot_y
 from .attitude import (
     CueTarget,
@@ -62,7 +61,7 @@ from .attitude import (
     aircraft_orientation_BI,
     felt_gravity_direction_I,
 )
-from .params import CueingParams, SpecificForceParams
+from .params import CueingParams, SpecificForceParams, mode_params
 
 __all__ = ["SpecificForceCueing"]
 
@@ -109,15 +108,7 @@ class SpecificForceCueing:
     mode = "specific_force"
 
     def __init__(self, params: CueingParams | SpecificForceParams | None = None) -> None:
-        if params is None:
-            params = SpecificForceParams()
-        if isinstance(params, CueingParams):
-            params = params.specific_force
-        if not isinstance(params, SpecificForceParams):
-            raise InputError(
-                "params: expected CueingParams or SpecificForceParams, got "
-                f"{type(params).__name__}"
-            )
+        params = mode_params(params, SpecificForceParams, "specific_force")
         self.params = params
         self._lp = _lowpass2(params.sf_lowpass_cutoff_rad_s, params.sf_lowpass_damping, 3)
         self._onset = _highpass(2, params.onset_cutoff_rad_s, params.onset_damping, 3)
