@@ -26,10 +26,14 @@ FAST = SupervisorConfig(soft_start_s=0.5, resume_soft_start_s=0.3, home_rate_fra
 
 class JSBSimSender(threading.Thread):
     """An F-16, trimmed at 10,000 ft and 600 ft/s, flown in real time (120 Hz) with FLIGHTGEAR
-    output at 60 Hz to ``port``: level for ``lead_s``, then a 60 % aileron roll for
-    ``roll_s``, then level again. Records JSBSim's attitude at every output frame."""
+    output at 60 Hz to ``port``: level for ``lead_s`` and until ``live()`` has been true for
+    ``settle_s`` (the loop flies the source live: on a loaded machine homing and the soft start
+    take longer, and a roll flown during them is not what the live checks judge), then a 60 %
+    aileron roll for ``roll_s``, then level again. Records JSBSim's attitude at every output
+    frame."""
 
-    def __init__(self, port, tmp_path, *, lead_s, roll_s, duration_s):
+    def __init__(self, port, tmp_path, *, lead_s, roll_s, duration_s, live=lambda: True,
+                 settle_s=0.3):
         super().__init__(daemon=True)
         import jsbsim
 
@@ -50,6 +54,8 @@ class JSBSimSender(threading.Thread):
         fdm["simulation/do_simple_trim"] = 1
         self.fdm = fdm
         self.lead_s, self.roll_s, self.duration_s = lead_s, roll_s, duration_s
+        self.live, self.settle_s = live, settle_s
+        self.roll_start: float | None = None  # s of the sender's time
         self.sent = 0
         self.attitude = []  # (wall time, phi, theta, psi) rad
         self.error = None
@@ -58,9 +64,16 @@ class JSBSimSender(threading.Thread):
         try:
             fdm, t0 = self.fdm, time.perf_counter()
             n = int(self.duration_s * 120)
+            live_since = None
             for i in range(n):
                 t = i / 120.0
-                roll = self.lead_s <= t < self.lead_s + self.roll_s
+                if live_since is None and self.live():
+                    live_since = t
+                if (self.roll_start is None and live_since is not None and t >= self.lead_s
+                        and t >= live_since + self.settle_s):
+                    self.roll_start = t
+                roll = self.roll_start is not None and \
+                    self.roll_start <= t < self.roll_start + self.roll_s
                 fdm["fcs/aileron-cmd-norm"] = 0.6 if roll else 0.0
                 fdm.run()
                 if i % 2 == 1:  # rate 60 of a 120 Hz model: every second frame is sent
@@ -79,10 +92,10 @@ def flown(tmp_path_factory):
     machine = load_machine("as-built")
     src = open_live_source("fgnative://127.0.0.1:0")
     port = src.local_address[1]
-    sender = JSBSimSender(port, tmp_path_factory.mktemp("fg"), lead_s=2.0, roll_s=1.5,
-                          duration_s=7.0)
     loop = RealTimeLoop(src, machine, rate_hz=500.0, controller="computed-torque",
                         supervisor_config=FAST, keyboard=False, record=True)
+    sender = JSBSimSender(port, tmp_path_factory.mktemp("fg"), lead_s=2.0, roll_s=1.5,
+                          duration_s=7.0, live=lambda: loop.mode == "live")
     sender.start()
     t_start = time.perf_counter()
     report = loop.run(6.5)

@@ -886,6 +886,13 @@ class RealTimeLoop:
         return [i for i in ids if i]
 
     # -- results ---------------------------------------------------------------------------------
+    @property
+    def mode(self) -> str:
+        """The reference mode of the last tick (:data:`~.states.MODES`: ``"off"`` before the
+        first), readable from another thread while the loop runs (a UI, a test's sender)."""
+        out = self._out_last
+        return "off" if out is None else out.mode
+
     def history(self) -> dict[str, np.ndarray]:
         """The recorded rows (``record=True``) as columns (:data:`~.log.COLUMNS`)."""
         if not self._rows:
