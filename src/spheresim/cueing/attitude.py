@@ -67,7 +67,9 @@ __all__ = [
     "CueTarget",
     "aircraft_orientation_BI",
     "aircraft_specific_force_direction_I",
+    "felt_force_start_orientation",
     "felt_gravity_direction_I",
+    "specific_force_or_unaccelerated_I",
 ]
 
 #: Body (or NED) coordinates to cockpit (or base) coordinates: ``v_I = P v_body``.
@@ -128,6 +130,51 @@ def aircraft_specific_force_direction_I(sample: Any) -> np.ndarray:
     if n < 1e-9:
         return np.full(3, np.nan)
     return P @ f / n
+
+
+def _minimal_rotation(a: np.ndarray, b: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation by ``angle`` (rad) about the axis ``a x b`` (unit vectors): turns ``a`` towards
+    ``b``. For antiparallel vectors any axis perpendicular to ``a`` is used."""
+    axis = _cross3(a, b)
+    n = float(np.linalg.norm(axis))
+    if n < 1e-12:
+        # a and b (anti)parallel: any perpendicular axis turns a towards b equally well.
+        axis = _cross3(a, [1.0, 0.0, 0.0])
+        if np.linalg.norm(axis) < 0.5:
+            axis = _cross3(a, [0.0, 0.0, 1.0])
+        n = float(np.linalg.norm(axis))
+    return _exp_so3(axis / n * angle)
+
+
+def specific_force_or_unaccelerated_I(sample: Any, *, gravity_m_s2: float) -> np.ndarray:
+    """The aircraft's specific force in cockpit axes, (3,), m/s^2: the sample's, or for a sample
+    without one (attitude-only sources) that of unaccelerated flight, ``R_nb^T (0, 0, -g)``.
+
+    Raises
+    ------
+    InputError
+        If the sample's specific force is not 3 finite numbers.
+    """
+    f = getattr(sample, "specific_force_body_m_s2", None)
+    if f is None:  # unaccelerated flight: the reaction to gravity, in body axes
+        f = np.asarray(sample.R_nb, dtype=float).T @ np.array([0.0, 0.0, -gravity_m_s2])
+    f = np.asarray(f, dtype=float)
+    if f.shape != (3,) or not np.all(np.isfinite(f)):
+        raise InputError(f"specific_force_body_m_s2: expected 3 finite numbers (m/s^2), "
+                         f"got {f!r}")
+    return P @ f
+
+
+def felt_force_start_orientation(sample: Any, f_I: np.ndarray) -> np.ndarray:
+    """Start orientation R_BI of the force-cueing modes on ``sample``: the aircraft's attitude
+    without heading, turned (minimal rotation) so that the felt force points along ``f_I``
+    (the aircraft's specific force, cockpit axes, m/s^2; ignored below 1e-3)."""
+    R_a = aircraft_orientation_BI(sample.R_nb)
+    T = rot_y(-_heading_of(sample, R_a)) @ R_a
+    if np.linalg.norm(f_I) > 1e-3:
+        d, d_star = T[1, :], -_unit(f_I)
+        T = T @ _minimal_rotation(d, d_star, _angle(d, d_star)).T
+    return T
 
 
 def _specific_force(sample: Any) -> np.ndarray:

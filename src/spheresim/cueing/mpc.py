@@ -76,22 +76,19 @@ from scipy.signal import cont2discrete
 
 from ..errors import InputError
 from ..model.inverse_kinematics import joint_angles
-from ..model.kinematics import orientation, rot_y, velocity_jacobians
+from ..model.kinematics import orientation, velocity_jacobians
 from ..perception.vestibular import ROTATION_THRESHOLD_RAD_S, canal_model
 from .attitude import (
     CueTarget,
     P,
-    _angle,
     _check_dt,
-    _heading_of,
     _readonly,
     _sf_direction_or_none,
-    _unit,
-    aircraft_orientation_BI,
+    felt_force_start_orientation,
     felt_gravity_direction_I,
+    specific_force_or_unaccelerated_I,
 )
 from .params import CueingParams, MpcParams, mode_params
-from .washout import _minimal_rotation
 
 __all__ = ["MpcCueing", "felt_gravity_directions"]
 
@@ -390,15 +387,7 @@ class MpcCueing:
         return np.concatenate([self._times[i:], self._times[:i]])
 
     def _sf_I(self, sample: Any) -> np.ndarray:
-        f = getattr(sample, "specific_force_body_m_s2", None)
-        if f is None:  # unaccelerated flight: the reaction to gravity, in body axes
-            R_nb = np.asarray(sample.R_nb, dtype=float)
-            f = R_nb.T @ np.array([0.0, 0.0, -self.params.gravity_m_s2])
-        f = np.asarray(f, dtype=float)
-        if f.shape != (3,) or not np.all(np.isfinite(f)):
-            raise InputError(f"specific_force_body_m_s2: expected 3 finite numbers (m/s^2), "
-                             f"got {f!r}")
-        return P @ f
+        return specific_force_or_unaccelerated_I(sample, gravity_m_s2=self.params.gravity_m_s2)
 
     def _omega_a(self, sample: Any) -> np.ndarray:
         w = np.asarray(sample.omega_body_rad_s, dtype=float)
@@ -411,12 +400,7 @@ class MpcCueing:
         turned so that the felt force points along the aircraft's specific force, at rest; the
         pilot adapted to the aircraft's rate); returns the target for it."""
         f = self._sf_I(sample)
-        R_a = aircraft_orientation_BI(sample.R_nb)
-        T = rot_y(-_heading_of(sample, R_a)) @ R_a
-        if np.linalg.norm(f) > 1e-3:
-            d, d_star = T[1, :], -_unit(f)
-            T = T @ _minimal_rotation(d, d_star, _angle(d, d_star)).T
-        self.q = joint_angles(T)
+        self.q = joint_angles(felt_force_start_orientation(sample, f))
         self.qd = np.zeros(3)
         self._f_lp = f.copy()
         self._sol = np.zeros((self._N, 3))

@@ -70,21 +70,18 @@ import numba as nb
 import numpy as np
 
 from ..blocks import Field, Layout
-from ..errors import InputError
 from ..model.inverse_kinematics import joint_angles
-from ..model.kinematics import orientation, rot_y
+from ..model.kinematics import orientation
 from .attitude import (
     CueTarget,
     P,
-    _angle,
     _check_dt,
-    _heading_of,
     _readonly,
-    _unit,
-    aircraft_orientation_BI,
+    felt_force_start_orientation,
+    felt_gravity_direction_I,
+    specific_force_or_unaccelerated_I,
 )
 from .params import CueingParams, PerceptualParams, mode_params
-from .washout import _minimal_rotation
 
 __all__ = ["PERCEPTUAL", "STATE", "PerceptualCueing", "limited_joint_rates", "perceptual_step"]
 
@@ -429,24 +426,12 @@ class PerceptualCueing:
         return self._reset
 
     def _sf_I(self, sample: Any) -> np.ndarray:
-        f = getattr(sample, "specific_force_body_m_s2", None)
-        if f is None:  # unaccelerated flight: the reaction to gravity, in body axes
-            R_nb = np.asarray(sample.R_nb, dtype=float)
-            f = R_nb.T @ np.array([0.0, 0.0, -self.params.gravity_m_s2])
-        f = np.asarray(f, dtype=float)
-        if f.shape != (3,) or not np.all(np.isfinite(f)):
-            raise InputError(f"specific_force_body_m_s2: expected 3 finite numbers (m/s^2), "
-                             f"got {f!r}")
-        return P @ f
+        return specific_force_or_unaccelerated_I(sample, gravity_m_s2=self.params.gravity_m_s2)
 
     def reset(self, sample: Any) -> CueTarget:
         """Start on ``sample``; returns the target for it."""
         f = self._sf_I(sample)
-        R_a = aircraft_orientation_BI(sample.R_nb)
-        T = rot_y(-_heading_of(sample, R_a)) @ R_a
-        if np.linalg.norm(f) > 1e-3:
-            d, d_star = T[1, :], -_unit(f)
-            T = T @ _minimal_rotation(d, d_star, _angle(d, d_star)).T
+        T = felt_force_start_orientation(sample, f)
         self._x[:] = 0.0
         self._x[_Q:_Q + 3] = joint_angles(T)
         self._x[_FLP:_FLP + 3] = f
@@ -479,7 +464,7 @@ class PerceptualCueing:
             R_BI=_readonly(R_T),
             omega_I_rad_s=_readonly(omega),
             yaw_washout_rad=0.0,
-            felt_gravity_I=_readonly(-R_T[1, :]),  # felt_gravity_direction_I(R_T)
+            felt_gravity_I=_readonly(felt_gravity_direction_I(R_T)),
             aircraft_sf_direction_I=sf_dir,
             tilt_rate_limited=bool(limited),
             mode=self.mode,

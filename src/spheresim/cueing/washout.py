@@ -47,18 +47,17 @@ from .attitude import (
     P,
     _angle,
     _check_dt,
-    _cross3,
     _exp_so3,
-    _heading_of,
     _highpass,
     _log_so3,
     _lowpass2,
+    _minimal_rotation,
     _readonly,
     _residual_heading,
     _sf_direction_or_none,
     _specific_force,
     _unit,
-    aircraft_orientation_BI,
+    felt_force_start_orientation,
     felt_gravity_direction_I,
 )
 from .params import CueingParams, SpecificForceParams, mode_params
@@ -67,20 +66,6 @@ __all__ = ["SpecificForceCueing"]
 
 #: |f_lp| (m/s^2) below which the specific force has no usable direction (free fall): hold tilt.
 _MIN_SF = 1e-3
-
-
-def _minimal_rotation(a: np.ndarray, b: np.ndarray, angle: float) -> np.ndarray:
-    """Rotation by ``angle`` (rad) about the axis ``a x b`` (unit vectors): turns ``a`` towards
-    ``b``. For antiparallel vectors any axis perpendicular to ``a`` is used."""
-    axis = _cross3(a, b)
-    n = float(np.linalg.norm(axis))
-    if n < 1e-12:
-        # a and b (anti)parallel: any perpendicular axis turns a towards b equally well.
-        axis = _cross3(a, [1.0, 0.0, 0.0])
-        if np.linalg.norm(axis) < 0.5:
-            axis = _cross3(a, [0.0, 0.0, 1.0])
-        n = float(np.linalg.norm(axis))
-    return _exp_so3(axis / n * angle)
 
 
 class SpecificForceCueing:
@@ -137,11 +122,7 @@ class SpecificForceCueing:
         self._lp.x[:] = 0.0
         self._lp.x[0] = f
         self._onset.x[:] = 0.0
-        R_a = aircraft_orientation_BI(sample.R_nb)
-        T = rot_y(-_heading_of(sample, R_a)) @ R_a
-        if np.linalg.norm(f) > _MIN_SF:
-            d, d_star = T[1, :], -_unit(f)
-            T = T @ _minimal_rotation(d, d_star, _angle(d, d_star)).T
+        T = felt_force_start_orientation(sample, f)  # (below _MIN_SF the attitude alone)
         self._T = T
         self._yaw = _residual_heading(T)[0]
         self._R_prev = T.copy()
