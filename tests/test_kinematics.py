@@ -87,6 +87,20 @@ def test_orientation_is_the_product_and_ring_orientations_chain():
         np.testing.assert_allclose(r_bi, rx @ ry @ rz, atol=1e-15)
 
 
+def test_batched_jacobians_equal_finite_differences_of_the_orientation():
+    """The batch path (leading axes) against vee(R^T dR) of the rotation product itself."""
+    rng = np.random.default_rng(RNG_SEED + 1)
+    q, qd = rng.uniform(-4, 4, (2, 5, 3)), rng.uniform(-2, 2, (2, 5, 3))
+    s = kin.velocity_jacobians(q)
+    assert s.shape == (2, 5, 3, 3, 3)
+    for idx in np.ndindex(2, 5):
+        def r_of(t, idx=idx):
+            a = q[idx] + t * qd[idx]
+            return kin.rot_x(a[0]) @ kin.rot_y(a[1]) @ kin.rot_z(a[2])
+        np.testing.assert_allclose(s[idx][2] @ qd[idx], _own_frame_omega(r_of, 0.0),
+                                   atol=1e-7, rtol=0)
+
+
 @pytest.mark.parametrize("traj", _trajectories(), ids=_IDS)
 def test_angular_velocity_equals_finite_difference_of_ring_orientations(traj):
     for t in np.linspace(0.0, 3.0, 7):

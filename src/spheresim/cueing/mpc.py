@@ -76,7 +76,12 @@ from scipy.signal import cont2discrete
 
 from ..errors import InputError
 from ..model.inverse_kinematics import joint_angles
-from ..model.kinematics import orientation, velocity_jacobians
+from ..model.kinematics import (
+    inner_jacobian_into,
+    orientation,
+    orientation_into,
+    velocity_jacobians,
+)
 from ..perception.vestibular import ROTATION_THRESHOLD_RAD_S, canal_model
 from .attitude import (
     CueTarget,
@@ -168,25 +173,22 @@ def _qp_terms(q, qd, a_nom, w_a, u_a, inv_w2, inv_f2, inv_a2, xe, obs, Hc, L, M,
     S = np.zeros((3, 3))
     T = np.zeros((3, 3))
     K = np.zeros((3, 3))
+    Rn = np.zeros((3, 3))
     for r in range(N):
-        th, ps, ph = q_nom[r, 0], q_nom[r, 1], q_nom[r, 2]
-        st, ct = np.sin(th), np.cos(th)
+        ps, ph = q_nom[r, 1], q_nom[r, 2]
         sp, cp = np.sin(ps), np.cos(ps)
         sf, cf = np.sin(ph), np.cos(ph)
-        # S_I(q) (kinematics.velocity_jacobians) and d(S_I qd)/dq at qd_nom.
-        S[0, 0], S[0, 1], S[0, 2] = cf * cp, sf, 0.0
-        S[1, 0], S[1, 1], S[1, 2] = -sf * cp, cf, 0.0
-        S[2, 0], S[2, 1], S[2, 2] = sp, 0.0, 1.0
+        # S_I(q) and T = d(S_I qd)/dq at qd_nom (its derivative, needed only here).
+        inner_jacobian_into(q_nom[r], S)
         v0, v1 = qd_nom[r, 0], qd_nom[r, 1]
         T[0, 1], T[1, 1], T[2, 1] = -cf * sp * v0, sf * sp * v0, cp * v0
         T[0, 2], T[1, 2], T[2, 2] = -sf * cp * v0 + cf * v1, -cf * cp * v0 - sf * v1, 0.0
         for a in range(3):
             e_nom[r, a] = (S[a, 0] * qd_nom[r, 0] + S[a, 1] * qd_nom[r, 1]
                            + S[a, 2] * qd_nom[r, 2] - w_a[r, a])
-        # Felt gravity -R^T e_y: minus the second row of Rx(th) Ry(ps) Rz(ph).
-        ux = -(st * sp * cf + ct * sf)
-        uy = -(ct * cf - st * sp * sf)
-        uz = st * cp
+        # Felt gravity -R^T e_y: minus the second row of R_BI.
+        orientation_into(q_nom[r], Rn)
+        ux, uy, uz = -Rn[1, 0], -Rn[1, 1], -Rn[1, 2]
         u_nom[r, 0], u_nom[r, 1], u_nom[r, 2] = ux, uy, uz
         # K = [u_nom]x S: d u_s / d q = u_nom x (S dq).
         for b in range(3):

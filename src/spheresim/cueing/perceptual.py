@@ -71,7 +71,7 @@ import numpy as np
 
 from ..blocks import Field, Layout
 from ..model.inverse_kinematics import joint_angles
-from ..model.kinematics import orientation
+from ..model.kinematics import inner_jacobian_into, orientation, orientation_into
 from .attitude import (
     CueTarget,
     P,
@@ -124,32 +124,6 @@ _W_FULL = PERCEPTUAL.offset("sf_weight_full_m_s2")
 _LP_C = PERCEPTUAL.offset("sf_lowpass_cutoff_rad_s")
 _RATE, _ACC = PERCEPTUAL.offset("rate_limit_rad_s"), PERCEPTUAL.offset("accel_limit_rad_s2")
 _Q, _QD, _HP, _FLP = (STATE.offset(n) for n in ("q", "qd", "hp_x", "f_lp"))
-
-
-@nb.njit(cache=True)
-def _jacobian_inner(q, S):
-    """S_I(q) (inner ring's own-frame angular velocity per joint rate) into ``S`` (3, 3):
-    ``spheresim.model.kinematics.velocity_jacobians(q)[2]``."""
-    cp, sp = math.cos(q[1]), math.sin(q[1])
-    cf, sf = math.cos(q[2]), math.sin(q[2])
-    S[0, 0], S[0, 1], S[0, 2] = cf * cp, sf, 0.0
-    S[1, 0], S[1, 1], S[1, 2] = -sf * cp, cf, 0.0
-    S[2, 0], S[2, 1], S[2, 2] = sp, 0.0, 1.0
-
-
-@nb.njit(cache=True)
-def _orientation(q, R):
-    """R_BI = Rx(theta) Ry(psi) Rz(phi) into ``R`` (3, 3) (``model.kinematics.orientation``)."""
-    ct, st = math.cos(q[0]), math.sin(q[0])
-    cp, sp = math.cos(q[1]), math.sin(q[1])
-    cf, sf = math.cos(q[2]), math.sin(q[2])
-    R[0, 0], R[0, 1], R[0, 2] = cp * cf, -cp * sf, sp
-    R[1, 0] = ct * sf + st * sp * cf
-    R[1, 1] = ct * cf - st * sp * sf
-    R[1, 2] = -st * cp
-    R[2, 0] = st * sf - ct * sp * cf
-    R[2, 1] = st * cf + ct * sp * sf
-    R[2, 2] = ct * cp
 
 
 @nb.njit(cache=True)
@@ -284,7 +258,7 @@ def limited_joint_rates(q: np.ndarray, omega_I: np.ndarray, qd_prev: np.ndarray,
     """
     S = np.empty((3, 3))
     q = np.asarray(q, dtype=float)
-    _jacobian_inner(q, S)
+    inner_jacobian_into(q, S)
     inf = np.full(3, np.inf)
     rate = inf if rate_rad_s is None or accel_rad_s2 is None else \
         np.asarray(rate_rad_s, dtype=float)
@@ -326,7 +300,7 @@ def perceptual_step(par, x, f_I, w_a, dt, R_out, omega_out):
     qd = x[_QD:_QD + 3]
     hp = x[_HP:_HP + 3]
     f_lp = x[_FLP:_FLP + 3]
-    _orientation(q, R_out)
+    orientation_into(q, R_out)
     u_s = -R_out[1, :]  # felt force direction, cockpit axes
     k = 1.0 - math.exp(-par[_LP_C] * dt)
     for i in range(3):
@@ -357,15 +331,15 @@ def perceptual_step(par, x, f_I, w_a, dt, R_out, omega_out):
             for i in range(3):
                 omega[i] += w * rate * axis[i] / s
     S = np.empty((3, 3))
-    _jacobian_inner(q, S)
+    inner_jacobian_into(q, S)
     qd_new = np.empty(3)
     limited = _rates_within(S, omega, qd.copy(), dt, par[_RATE:_RATE + 3],
                             par[_ACC:_ACC + 3], qd_new)
     for i in range(3):
         q[i] += qd_new[i] * dt
         qd[i] = qd_new[i]
-    _orientation(q, R_out)
-    _jacobian_inner(q, S)
+    orientation_into(q, R_out)
+    inner_jacobian_into(q, S)
     omega_out[:] = S @ qd
     return limited
 

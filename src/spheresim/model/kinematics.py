@@ -7,7 +7,14 @@ and the cockpit orientation is ``R_BI = Rx(theta) @ Ry(psi) @ Rz(phi)``. (The th
 "projection" matrices map the other way and are the transposes of these.)
 
 Angular velocities and accelerations are those of each ring relative to the base, expressed in
-the ring's own frame. The inverse problem (orientation to continuous joint angles) lives in
+the ring's own frame.
+
+The two laws that run per step inside compiled code (the cockpit orientation and the inner
+ring's velocity Jacobian) are written once, as compiled functions that fill a given buffer
+(:func:`orientation_into`, :func:`inner_jacobian_into`); :func:`orientation` and
+:func:`velocity_jacobians` of one configuration call them, and the compiled cueing laws call
+them directly. The tests check them against the product of the elementary rotations and
+against the sympy derivation. The inverse problem (orientation to continuous joint angles) lives in
 :mod:`spheresim.model.inverse_kinematics`.
 """
 
@@ -15,13 +22,16 @@ from __future__ import annotations
 
 import math
 
+import numba as nb
 import numpy as np
 
 __all__ = [
     "angular_accelerations",
     "angular_velocities",
+    "inner_jacobian_into",
     "joint_axes_base",
     "orientation",
+    "orientation_into",
     "ring_orientations",
     "rot_x",
     "rot_y",
@@ -48,9 +58,39 @@ def rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+@nb.njit(cache=True)
+def orientation_into(q, R):
+    """Cockpit orientation ``R_BI = Rx(theta) Ry(psi) Rz(phi)`` for joint angles ``q`` (3,)
+    (rad) into ``R`` (3, 3), expanded (compiled; no allocation)."""
+    ct, st = math.cos(q[0]), math.sin(q[0])
+    cp, sp = math.cos(q[1]), math.sin(q[1])
+    cf, sf = math.cos(q[2]), math.sin(q[2])
+    R[0, 0], R[0, 1], R[0, 2] = cp * cf, -cp * sf, sp
+    R[1, 0] = ct * sf + st * sp * cf
+    R[1, 1] = ct * cf - st * sp * sf
+    R[1, 2] = -st * cp
+    R[2, 0] = st * sf - ct * sp * cf
+    R[2, 1] = st * cf + ct * sp * sf
+    R[2, 2] = ct * cp
+
+
+@nb.njit(cache=True)
+def inner_jacobian_into(q, S):
+    """The inner ring's velocity Jacobian ``S_I(q)`` (``omega_I = S_I qd``, own frame) for joint
+    angles ``q`` (3,) (rad) into ``S`` (3, 3) (compiled; no allocation; depends on psi, phi)."""
+    cp, sp = math.cos(q[1]), math.sin(q[1])
+    cf, sf = math.cos(q[2]), math.sin(q[2])
+    S[0, 0], S[0, 1], S[0, 2] = cf * cp, sf, 0.0
+    S[1, 0], S[1, 1], S[1, 2] = -sf * cp, cf, 0.0
+    S[2, 0], S[2, 1], S[2, 2] = sp, 0.0, 1.0
+
+
 def orientation(q: np.ndarray) -> np.ndarray:
-    """Cockpit orientation ``R_BI = Rx(theta) Ry(psi) Rz(phi)`` for joint angles ``q`` (rad)."""
-    return rot_x(q[0]) @ rot_y(q[1]) @ rot_z(q[2])
+    """Cockpit orientation ``R_BI = Rx(theta) Ry(psi) Rz(phi)`` for joint angles ``q`` (rad),
+    a new (3, 3) array."""
+    R = np.empty((3, 3))
+    orientation_into(np.asarray(q, dtype=float), R)
+    return R
 
 
 def ring_orientations(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -73,22 +113,22 @@ def velocity_jacobians(q: np.ndarray) -> np.ndarray:
     leading batch axes, ``(..., 3)``, giving ``(..., 3, 3, 3)``.
     """
     q = np.asarray(q, dtype=float)
-    if q.ndim == 1:  # one configuration: the plain construction is 5x faster
-        _, psi1, phi1 = q
-        c1, s1, c2, s2 = math.cos(psi1), math.sin(psi1), math.cos(phi1), math.sin(phi1)
-        return np.array([[[1.0, 0, 0], [0, 0, 0], [0, 0, 0]],
-                         [[c1, 0, 0], [0, 1.0, 0], [s1, 0, 0]],
-                         [[c2 * c1, s2, 0], [-s2 * c1, c2, 0], [s1, 0, 1.0]]])
-    psi, phi = q[..., 1], q[..., 2]
-    cp, sp = np.cos(psi), np.sin(psi)
-    cf, sf = np.cos(phi), np.sin(phi)
     s = np.zeros((*q.shape[:-1], 3, 3, 3))
-    s[..., 0, 0, 0] = 1.0
+    s[..., 0, 0, 0] = 1.0  # the outer ring: theta' about its own x
+    cp, sp = np.cos(q[..., 1]), np.sin(q[..., 1])
     s[..., 1, 0, 0], s[..., 1, 1, 1], s[..., 1, 2, 0] = cp, 1.0, sp
-    s[..., 2, 0, 0], s[..., 2, 0, 1] = cf * cp, sf
-    s[..., 2, 1, 0], s[..., 2, 1, 1] = -sf * cp, cf
-    s[..., 2, 2, 0], s[..., 2, 2, 2] = sp, 1.0
-    return s
+    if q.ndim == 1:  # one configuration: the compiled law
+        inner_jacobian_into(q, s[2])
+        return s
+    flat = s.reshape(-1, 3, 3, 3)  # a batch: the same law per configuration, compiled loop
+    _inner_jacobians(np.ascontiguousarray(q.reshape(-1, 3)), flat)
+    return flat.reshape(s.shape)
+
+
+@nb.njit(cache=True)
+def _inner_jacobians(q, s):
+    for k in range(q.shape[0]):
+        inner_jacobian_into(q[k], s[k, 2])
 
 
 def angular_velocities(q: np.ndarray, qd: np.ndarray) -> np.ndarray:
