@@ -8,11 +8,13 @@ samples are plain objects with the attributes of a FlightSample (the sources are
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass, field
 
+import cue_samples
 import numpy as np
 import pytest
+from cue_samples import G, Sample, angle
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -35,19 +37,9 @@ from spheresim.model.inverse_kinematics import InverseKinematics, joint_angles
 from spheresim.model.kinematics import rot_x, rot_y, rot_z
 from spheresim.model.machine import load_machine
 
-G = 9.80665
 DT = 0.02
+run = functools.partial(cue_samples.run, dt=DT)
 DOWN_I = np.array([0.0, 1.0, 0.0])  # cockpit y = body z = down
-
-
-@dataclass
-class Sample:
-    t_s: float
-    R_nb: np.ndarray
-    euler_rad: np.ndarray
-    omega_body_rad_s: np.ndarray
-    specific_force_body_m_s2: np.ndarray | None = None
-    extras: dict = field(default_factory=dict)
 
 
 def r_nb(roll: float, pitch: float, heading: float) -> np.ndarray:
@@ -59,17 +51,6 @@ def euler_of(R: np.ndarray) -> np.ndarray:
     """(roll, pitch, heading) of a body -> NED matrix (as a source would report it)."""
     return np.array([math.atan2(R[2, 1], R[2, 2]), -math.asin(np.clip(R[2, 0], -1, 1)),
                      math.atan2(R[1, 0], R[0, 0]) % (2 * math.pi)])
-
-
-def angle(a: np.ndarray, b: np.ndarray) -> float:
-    return math.atan2(float(np.linalg.norm(np.cross(a, b))), float(a @ b))
-
-
-def run(cue, samples):
-    """Targets for a list of samples (reset on the first); fixed step DT."""
-    out = [cue.reset(samples[0])]
-    out += [cue.step(s, DT) for s in samples[1:]]
-    return out
 
 
 # ---------------------------------------------------------------------------------------------

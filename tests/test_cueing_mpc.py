@@ -4,14 +4,16 @@ synthetic flights written out here, the machine's limits over the whole envelope
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import subprocess
 import sys
-from dataclasses import dataclass, field
 
+import cue_samples
 import numpy as np
 import pytest
+from cue_samples import G, angle
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.signal import cont2discrete
@@ -34,41 +36,11 @@ from spheresim.model.machine import load_machine
 from spheresim.perception.metrics import cockpit_specific_force_I, cue_quality
 from spheresim.perception.vestibular import ROTATION_THRESHOLD_RAD_S, canal_model
 
-G = 9.80665
 DT = 0.01
+flight = functools.partial(cue_samples.flight, dt=DT)
+run = functools.partial(cue_samples.run, dt=DT)
 P = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # body -> cockpit (DESIGN.md)
 LIMITS = AxisLimits.from_machine(load_machine("as-built"))
-
-
-@dataclass
-class Sample:
-    t_s: float
-    R_nb: np.ndarray
-    euler_rad: np.ndarray
-    omega_body_rad_s: np.ndarray
-    specific_force_body_m_s2: np.ndarray | None = None
-    extras: dict = field(default_factory=dict)
-
-
-def flight(rates, forces, *, R0=None):
-    """Samples of an aircraft flying body rates ``rates[k]`` (rad/s) with specific forces
-    ``forces[k]`` (body, m/s^2), attitude integrated exactly (rates held over each step)."""
-    R = np.eye(3) if R0 is None else R0
-    out = []
-    for k, (w, f) in enumerate(zip(rates, forces)):
-        eul = Rotation.from_matrix(R).as_euler("ZYX")  # heading, pitch, roll
-        out.append(Sample(k * DT, R.copy(), np.array([eul[2], eul[1], eul[0]]),
-                          np.asarray(w, float), np.asarray(f, float)))
-        R = R @ Rotation.from_rotvec(np.asarray(w) * DT).as_matrix()
-    return out
-
-
-def run(cue, samples):
-    return [cue.reset(samples[0])] + [cue.step(s, DT) for s in samples[1:]]
-
-
-def angle(a, b):
-    return math.atan2(float(np.linalg.norm(np.cross(a, b))), float(a @ b))
 
 
 def test_mode_is_registered_for_fly_and_run():

@@ -3,11 +3,13 @@
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass, field
 
+import cue_samples
 import numpy as np
 import pytest
+from cue_samples import G, angle
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -28,41 +30,9 @@ from spheresim.errors import InputError
 from spheresim.model.kinematics import orientation, velocity_jacobians
 from spheresim.model.machine import load_machine
 
-G = 9.80665
 DT = 0.01
-
-
-@dataclass
-class Sample:
-    t_s: float
-    R_nb: np.ndarray
-    euler_rad: np.ndarray
-    omega_body_rad_s: np.ndarray
-    specific_force_body_m_s2: np.ndarray | None = None
-    extras: dict = field(default_factory=dict)
-
-
-def flight(rates, forces, *, R0=None):
-    """Samples of an aircraft flying body rates ``rates[k]`` (rad/s) with specific forces
-    ``forces[k]`` (body, m/s^2; None: none), attitude integrated exactly (rates held per step)."""
-    R = np.eye(3) if R0 is None else R0
-    out = []
-    for k, (w, f) in enumerate(zip(rates, forces)):
-        eul = Rotation.from_matrix(R).as_euler("ZYX")  # heading, pitch, roll
-        out.append(Sample(k * DT, R.copy(), np.array([eul[2], eul[1], eul[0]]), np.asarray(w),
-                          None if f is None else np.asarray(f)))
-        R = R @ Rotation.from_rotvec(np.asarray(w) * DT).as_matrix()
-    return out
-
-
-def run(cue, samples):
-    out = [cue.reset(samples[0])]
-    out += [cue.step(s, DT) for s in samples[1:]]
-    return out
-
-
-def angle(a, b):
-    return math.atan2(float(np.linalg.norm(np.cross(a, b))), float(a @ b))
+flight = functools.partial(cue_samples.flight, dt=DT)
+run = functools.partial(cue_samples.run, dt=DT)
 
 
 def test_default_mode_and_cli_choices():
