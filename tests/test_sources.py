@@ -146,20 +146,6 @@ def test_R_to_euler_at_gimbal_lock():
         np.testing.assert_allclose(sbase._euler321_to_R(*e), R, atol=1e-12)
 
 
-@settings(max_examples=200, deadline=None)
-@given(
-    st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)).filter(
-        lambda v: np.linalg.norm(v) > 1e-3
-    ),
-    st.sampled_from([0.0, 1e-9, 1e-5, 0.3, 2.0, math.pi - 1e-4, math.pi - 1e-7]),
-)
-def test_log_exp_match_scipy(axis, angle):
-    w = np.asarray(axis) / np.linalg.norm(axis) * angle
-    R = Rotation.from_rotvec(w).as_matrix()
-    np.testing.assert_allclose(sbase._exp_SO3(w), R, atol=1e-12)
-    np.testing.assert_allclose(sbase._log_SO3(R), w, atol=1e-6)
-
-
 # ---------------------------------------------------------------------------------------------
 # FlightSample / FlightTrace
 # ---------------------------------------------------------------------------------------------

@@ -60,6 +60,7 @@ from scipy.linalg import expm
 
 from ..errors import InputError
 from ..model.kinematics import rot_y
+from ..rotations import angle_between, log_so3, minimal_rotation
 from .params import AttitudeParams, CueingParams, mode_params
 
 __all__ = [
@@ -132,20 +133,6 @@ def aircraft_specific_force_direction_I(sample: Any) -> np.ndarray:
     return P @ f / n
 
 
-def _minimal_rotation(a: np.ndarray, b: np.ndarray, angle: float) -> np.ndarray:
-    """Rotation by ``angle`` (rad) about the axis ``a x b`` (unit vectors): turns ``a`` towards
-    ``b``. For antiparallel vectors any axis perpendicular to ``a`` is used."""
-    axis = _cross3(a, b)
-    n = float(np.linalg.norm(axis))
-    if n < 1e-12:
-        # a and b (anti)parallel: any perpendicular axis turns a towards b equally well.
-        axis = _cross3(a, [1.0, 0.0, 0.0])
-        if np.linalg.norm(axis) < 0.5:
-            axis = _cross3(a, [0.0, 0.0, 1.0])
-        n = float(np.linalg.norm(axis))
-    return _exp_so3(axis / n * angle)
-
-
 def specific_force_or_unaccelerated_I(sample: Any, *, gravity_m_s2: float) -> np.ndarray:
     """The aircraft's specific force in cockpit axes, (3,), m/s^2: the sample's, or for a sample
     without one (attitude-only sources) that of unaccelerated flight, ``R_nb^T (0, 0, -g)``.
@@ -173,7 +160,7 @@ def felt_force_start_orientation(sample: Any, f_I: np.ndarray) -> np.ndarray:
     T = rot_y(-_heading_of(sample, R_a)) @ R_a
     if np.linalg.norm(f_I) > 1e-3:
         d, d_star = T[1, :], -_unit(f_I)
-        T = T @ _minimal_rotation(d, d_star, _angle(d, d_star)).T
+        T = T @ minimal_rotation(d, d_star, angle_between(d, d_star)).T
     return T
 
 
@@ -193,54 +180,8 @@ def _specific_force(sample: Any) -> np.ndarray:
     return f
 
 
-def _hat(w: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-
-
-def _exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of rotation vector ``w`` (rad), Rodrigues' formula."""
-    th = float(np.linalg.norm(w))
-    W = _hat(w)
-    if th < 1e-8:
-        return np.eye(3) + W + 0.5 * W @ W
-    return np.eye(3) + math.sin(th) / th * W + (1.0 - math.cos(th)) / th**2 * W @ W
-
-
-def _log_so3(R: np.ndarray) -> np.ndarray:
-    """Rotation vector (rad, ``|w| <= pi``) of rotation matrix ``R``; accurate near 0 and pi."""
-    c = min(1.0, max(-1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
-    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    s = float(np.linalg.norm(v))
-    th = math.atan2(s, c)
-    if th < 1e-4:
-        return v * (1.0 + th * th / 6.0)
-    if th < math.pi - 1e-4:
-        return v * (th / s)
-    # Near pi the antisymmetric part vanishes: the axis comes from the symmetric part.
-    B = 0.5 * (R + R.T) - c * np.eye(3)
-    i = int(np.argmax(np.diag(B)))
-    a = B[i] / np.linalg.norm(B[i])
-    if a @ v < 0:
-        a = -a
-    return a * th
-
-
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
-
-
-def _cross3(a, b) -> np.ndarray:
-    """``a x b`` of two 3-vectors. numpy's ``cross`` handles general shapes at ~20 us a call;
-    the cueing calls it on single 3-vectors several times per sample."""
-    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
-    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-
-
-def _angle(a: np.ndarray, b: np.ndarray) -> float:
-    """Angle (rad) between two vectors, accurate for small angles."""
-    c = _cross3(a, b)
-    return math.atan2(math.sqrt(float(c @ c)), float(a @ b))
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -464,7 +405,7 @@ class AttitudeCueing:
         if weight > 0.0:
             dchi += weight * _wrap_half_pi(h - self._h_prev)
         if weight < 1.0:
-            dchi += (1.0 - weight) * float(_log_so3(R_a @ self._R_a_prev.T)[1])
+            dchi += (1.0 - weight) * float(log_so3(R_a @ self._R_a_prev.T)[1])
         u = np.array([dchi / dt])
         y_old = float(self._yaw.x[0, 0])
         self._yaw.step(u, dt)

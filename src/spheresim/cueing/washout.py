@@ -42,16 +42,13 @@ from typing import Any
 import numpy as np
 
 from ..model.kinematics import rot_y
+from ..rotations import angle_between, exp_so3, log_so3, minimal_rotation
 from .attitude import (
     CueTarget,
     P,
-    _angle,
     _check_dt,
-    _exp_so3,
     _highpass,
-    _log_so3,
     _lowpass2,
-    _minimal_rotation,
     _readonly,
     _residual_heading,
     _sf_direction_or_none,
@@ -141,11 +138,11 @@ class SpecificForceCueing:
         limited = False
         if np.linalg.norm(f_lp) > _MIN_SF:
             d_star = -_unit(f_lp)
-            gap = _angle(d, d_star)
+            gap = angle_between(d, d_star)
             turn = min(gap, p.tilt_rate_limit_rad_s * dt)
             limited = gap > turn
             if turn > 0.0:
-                T = T @ _minimal_rotation(d, d_star, turn).T
+                T = T @ minimal_rotation(d, d_star, turn).T
         # Yaw washout of the tilt rotation: turn about the base vertical (felt gravity unchanged).
         yaw, weight = _residual_heading(T)
         if weight > 0.0:
@@ -158,8 +155,8 @@ class SpecificForceCueing:
         # Onset rotations on top, in cockpit axes.
         w_I = P @ np.asarray(sample.omega_body_rad_s, dtype=float)
         beta = self._onset.step(p.onset_scale * w_I, dt)[0]
-        R_T = T @ _exp_so3(beta)
-        omega = _log_so3(self._R_prev.T @ R_T) / dt
+        R_T = T @ exp_so3(beta)
+        omega = log_so3(self._R_prev.T @ R_T) / dt
         self._R_prev = R_T
         return self._target(sample, R_T, omega, limited)
 

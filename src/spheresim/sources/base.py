@@ -8,9 +8,9 @@ Conventions (see ``DESIGN.md``): aircraft body axes x forward, y right wing, z d
 north-east-down (NED); Euler angles 3-2-1 (heading, then pitch, then roll) as JSBSim reports
 them; SI units and radians throughout.
 
-The private rotation helpers at the end of this module (``_euler321_to_R``,
-``_R_to_euler321``, ``_log_SO3``, ``_exp_SO3``) are vectorised over leading axes and are used by
-the sources; they are private because the project's kinematics module owns the public ones.
+The Euler 3-2-1 helpers at the end of this module (``_euler321_to_R``, ``_R_to_euler321``) are
+vectorised over leading axes and are used by the sources; the exponential and logarithm of
+rotations are :mod:`spheresim.rotations`'.
 """
 
 from __future__ import annotations
@@ -474,57 +474,3 @@ def _R_to_euler321(R: np.ndarray) -> np.ndarray:
     return np.stack([roll, pitch, heading], axis=-1)
 
 
-def _hat(w: np.ndarray) -> np.ndarray:
-    """Skew-symmetric matrix of vectors ``w`` (shape ``S + (3,)`` -> ``S + (3, 3)``)."""
-    w = np.asarray(w, dtype=float)
-    W = np.zeros(w.shape[:-1] + (3, 3))
-    W[..., 0, 1], W[..., 0, 2] = -w[..., 2], w[..., 1]
-    W[..., 1, 0], W[..., 1, 2] = w[..., 2], -w[..., 0]
-    W[..., 2, 0], W[..., 2, 1] = -w[..., 1], w[..., 0]
-    return W
-
-
-def _exp_SO3(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix ``exp(hat(w))`` of rotation vectors ``w`` (rad), Rodrigues' formula."""
-    w = np.asarray(w, dtype=float)
-    th = np.linalg.norm(w, axis=-1)[..., None, None]
-    W = _hat(w)
-    small = th < 1e-6
-    th_s = np.where(small, 1.0, th)
-    a = np.where(small, 1.0 - th**2 / 6.0, np.sin(th_s) / th_s)
-    b = np.where(small, 0.5 - th**2 / 24.0, (1.0 - np.cos(th_s)) / th_s**2)
-    return np.eye(3) + a * W + b * (W @ W)
-
-
-def _log_SO3(R: np.ndarray) -> np.ndarray:
-    """Rotation vector (rad) ``w`` with ``exp(hat(w)) = R``, ``|w| <= pi``; robust near 0 and pi.
-
-    Shape ``S + (3, 3)`` -> ``S + (3,)``.
-    """
-    R = np.asarray(R, dtype=float)
-    if R.ndim == 2:
-        return _log_SO3(R[None])[0]
-    cos_th = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
-    th = np.arccos(cos_th)
-    v = 0.5 * np.stack(
-        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]],
-        axis=-1,
-    )  # = sin(th) * axis
-    sin_th = np.sin(th)
-    small = th < 1e-4
-    scale = np.where(small, 1.0 + th**2 / 6.0, th / np.where(small, 1.0, sin_th))
-    w = v * scale[..., None]
-    near_pi = th > np.pi - 1e-3
-    if np.any(near_pi):
-        # axis from the symmetric part: R + R^T - 2 cos(th) I = 2 (1 - cos th) a a^T
-        idx = np.nonzero(near_pi)
-        Rp = R[idx]
-        B = (Rp + np.swapaxes(Rp, -1, -2)) / 2.0 - cos_th[idx][..., None, None] * np.eye(3)
-        col = np.argmax(np.diagonal(B, axis1=-2, axis2=-1), axis=-1)
-        a = np.take_along_axis(B, col[..., None, None].repeat(3, axis=-1), axis=-2)[..., 0, :]
-        a = a / np.linalg.norm(a, axis=-1, keepdims=True)
-        # choose the sign consistent with the antisymmetric part (sin th * a)
-        sgn = np.sign(np.sum(a * v[idx], axis=-1))
-        sgn = np.where(sgn == 0, 1.0, sgn)
-        w[idx] = a * (sgn * th[idx])[..., None]
-    return w

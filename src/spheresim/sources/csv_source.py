@@ -34,7 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from spheresim.errors import InputError
-from spheresim.sources.base import FlightSample, FlightTrace, _euler321_to_R, _log_SO3
+from spheresim.rotations import log_so3
+from spheresim.sources.base import FlightSample, FlightTrace, _euler321_to_R
 
 __all__ = ["CSVSource", "body_rates_from_orientation"]
 
@@ -77,7 +78,7 @@ def body_rates_from_orientation(t_s: np.ndarray, R_nb: np.ndarray) -> np.ndarray
         )
     dt = np.diff(t)
     rel = np.swapaxes(R[:-1], -1, -2) @ R[1:]
-    w = _log_SO3(rel)  # (N-1, 3) rotation vectors, body axes of the earlier sample
+    w = log_so3(rel)  # (N-1, 3) rotation vectors, body axes of the earlier sample
     ang = np.linalg.norm(w, axis=-1)
     if np.any(ang > _MAX_STEP_RAD):
         i = int(np.argmax(ang))

@@ -106,7 +106,8 @@ from typing import Any
 import numpy as np
 
 from spheresim.errors import InputError, SourceError
-from spheresim.sources.base import FlightSample, _euler321_to_R, _exp_SO3, _log_SO3, _R_to_euler321
+from spheresim.rotations import exp_so3, log_so3
+from spheresim.sources.base import FlightSample, _euler321_to_R, _R_to_euler321
 
 __all__ = ["JSBSimSource", "list_aircraft", "list_maneuvers", "maneuver_description"]
 
@@ -899,7 +900,7 @@ def _interp(a: _State, b: _State, w: float, t: float, *, phase: int) -> FlightSa
         return _sample(b, phase=phase, t=t)
     if w <= 1e-9:
         return _sample(a, phase=phase, t=t)
-    R = a.R @ _exp_SO3(w * _log_SO3(a.R.T @ b.R))
+    R = a.R @ exp_so3(w * log_so3(a.R.T @ b.R))
     # re-orthonormalise (guards against round-off) and report angles consistent with R
     u, _, vt = np.linalg.svd(R)
     R = u @ vt

@@ -34,7 +34,8 @@ import math
 import numpy as np
 
 from spheresim.errors import InputError
-from spheresim.sources.base import FlightSample, _exp_SO3, _R_to_euler321
+from spheresim.rotations import exp_so3
+from spheresim.sources.base import FlightSample, _R_to_euler321
 
 __all__ = [
     "DEFAULT_MAX_EXTRAPOLATION_S",
@@ -143,7 +144,7 @@ class HoldOrExtrapolate:
         if not dt > 0.0:  # also NaN now_s
             return s
         # a product of two rotations: orthonormal to round-off, no re-orthonormalisation needed
-        R = s.R_nb @ _exp_SO3(np.asarray(s.omega_body_rad_s) * dt)
+        R = s.R_nb @ exp_so3(np.asarray(s.omega_body_rad_s) * dt)
         return FlightSample(
             t_s=s.t_s + dt,
             R_nb=R,
