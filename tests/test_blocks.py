@@ -118,6 +118,10 @@ def test_architecture_doc_tables_are_the_registries_and_layouts():
     from spheresim.control.reference import PREFILTER, PREFILTER_STATE
     from spheresim.control.registry import CONTROLLERS, controllers_table
     from spheresim.control.shaping import SHAPER, SHAPER_STATE
+    from spheresim.cueing.attitude import ATTITUDE, ATTITUDE_STATE
+    from spheresim.cueing.perceptual import PERCEPTUAL
+    from spheresim.cueing.perceptual import STATE as PERCEPTUAL_STATE
+    from spheresim.cueing.washout import SPECIFIC_FORCE, SPECIFIC_FORCE_STATE
     from spheresim.model.actuators import ACTUATOR
     from spheresim.model.kernel import PLANT
     from spheresim.pipeline.batch import REFERENCE
@@ -126,5 +130,6 @@ def test_architecture_doc_tables_are_the_registries_and_layouts():
     assert controllers_table() in text
     assert all(f"| `{name}` |" in text for name in CONTROLLERS)
     for layout in (ACTUATOR, PLANT, CONTROLLER, CONTROLLER_STATE, SHAPER, SHAPER_STATE,
-                   PREFILTER, PREFILTER_STATE, REFERENCE):
+                   PREFILTER, PREFILTER_STATE, REFERENCE, PERCEPTUAL, PERCEPTUAL_STATE,
+                   ATTITUDE, ATTITUDE_STATE, SPECIFIC_FORCE, SPECIFIC_FORCE_STATE):
         assert layout.table() in text, layout.name

@@ -55,19 +55,24 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numba as nb
 import numpy as np
 from scipy.linalg import expm
 
+from ..blocks import Field, Layout
 from ..errors import InputError
 from ..model.kinematics import rot_y
-from ..rotations import angle_between, log_so3, minimal_rotation
+from ..rotations import angle_between, log_so3_into, minimal_rotation
 from .params import AttitudeParams, CueingParams, mode_params
 
 __all__ = [
+    "ATTITUDE",
+    "ATTITUDE_STATE",
     "AttitudeCueing",
     "CueTarget",
     "aircraft_orientation_BI",
     "aircraft_specific_force_direction_I",
+    "attitude_step",
     "felt_force_start_orientation",
     "felt_gravity_direction_I",
     "specific_force_or_unaccelerated_I",
@@ -215,6 +220,7 @@ def _heading_of(sample: Any, R_a: np.ndarray) -> float:
 _NOSE_OFF, _NOSE_ON = math.cos(math.radians(80.0)), math.cos(math.radians(60.0))
 
 
+@nb.njit(cache=True)
 def _residual_heading(R: np.ndarray) -> tuple[float, float]:
     """Heading of a cockpit orientation modulo pi, in [-pi/2, pi/2), and a weight in [0, 1].
 
@@ -230,6 +236,7 @@ def _residual_heading(R: np.ndarray) -> tuple[float, float]:
     return _wrap_half_pi(h), weight
 
 
+@nb.njit(cache=True)
 def _wrap_half_pi(x: float) -> float:
     """``x`` modulo pi, in [-pi/2, pi/2)."""
     return (x + 0.5 * math.pi) % math.pi - 0.5 * math.pi
@@ -239,61 +246,74 @@ def _wrap_half_pi(x: float) -> float:
 # linear filters
 
 
-class _LinearFilter:
-    """``x' = A x + B u`` for ``m`` channels sharing ``A`` (n x n) and ``B`` (n,), state (n, m),
-    integrated exactly for an input held constant over each step (zero-order hold)."""
+class _ZohFilter:
+    """``x' = A x + B u`` with ``A`` (2, 2) and ``B`` (2,), shared by the channels of a state
+    ``x`` (2, m) held in a block's state row; :meth:`discrete` gives its exact zero-order-hold
+    discretisation ``x[k+1] = phi x[k] + gam u[k]`` for a step ``dt`` (:func:`_zoh_step`), so
+    any ``dt`` (batch, paced real time, tests) gives the same continuous response."""
 
-    def __init__(self, A: np.ndarray, B: np.ndarray, channels: int) -> None:
+    def __init__(self, A: np.ndarray, B: np.ndarray) -> None:
         self.A = np.asarray(A, dtype=float)
         self.B = np.asarray(B, dtype=float)
-        self.x = np.zeros((self.A.shape[0], channels))
         self._dt: float | None = None
         self._phi = self._gam = np.empty(0)
 
-    def _discrete(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    def discrete(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(phi, gam)`` for the step ``dt`` (s)."""
         # Cached: the step is almost always the same, and expm costs more than the rest. Time
         # stamps differ in their last bits (t[k] - t[k-1] of a 100 Hz trace takes several
         # values 1e-16 apart), so "the same" is to 1e-9 relative: the discretisation then
         # differs by ~1e-9 of one step's increment, far below anything the filters carry.
         if self._dt is None or abs(dt - self._dt) > 1e-9 * self._dt:
-            n = self.A.shape[0]
-            M = np.zeros((n + 1, n + 1))
-            M[:n, :n] = self.A * dt
-            M[:n, n] = self.B * dt
+            M = np.zeros((3, 3))
+            M[:2, :2] = self.A * dt
+            M[:2, 2] = self.B * dt
             E = expm(M)
-            self._phi, self._gam, self._dt = E[:n, :n], E[:n, n], dt
+            self._phi, self._gam, self._dt = E[:2, :2].copy(), E[:2, 2].copy(), dt
         return self._phi, self._gam
 
-    def step(self, u: np.ndarray, dt: float) -> np.ndarray:
-        phi, gam = self._discrete(dt)
-        self.x = phi @ self.x + np.outer(gam, u)
-        return self.x
 
-    def derivative(self, u: np.ndarray) -> np.ndarray:
-        """``x'`` at the current state for input ``u``, shape (n, m)."""
-        return self.A @ self.x + np.outer(self.B, u)
+@nb.njit(cache=True)
+def _zoh_step(phi, gam, x, u):
+    """``x <- phi x + gam u`` for a filter state ``x`` (2, m) and input ``u`` (m,), in place."""
+    for c in range(x.shape[1]):
+        x0, x1 = x[0, c], x[1, c]
+        x[0, c] = phi[0, 0] * x0 + phi[0, 1] * x1 + gam[0] * u[c]
+        x[1, c] = phi[1, 0] * x0 + phi[1, 1] * x1 + gam[1] * u[c]
 
 
-def _highpass(order: int, cutoff: float, damping: float, channels: int) -> _LinearFilter:
+def _highpass(order: int, cutoff: float, damping: float) -> _ZohFilter:
     """High-pass ``y = HP(integral of u)`` of an angle whose rate ``u`` is the input; output
-    ``y = x[0]``. Order 1: ``s / (s + w)``; order 2: ``s^2 / (s^2 + 2 zeta w s + w^2)``.
+    ``y = x[0]``. Order 1: ``s / (s + w)`` (its second state stays zero); order 2:
+    ``s^2 / (s^2 + 2 zeta w s + w^2)``.
 
     Order 2 uses states ``(y, v)`` with ``y' = v + u``, ``v' = -w^2 y - 2 zeta w (v + u)``,
     which is ``y'' + 2 zeta w y' + w^2 y = u'`` without differentiating the input.
     """
     w = cutoff
     if order == 1:
-        return _LinearFilter(np.array([[-w]]), np.array([1.0]), channels)
+        return _ZohFilter(np.array([[-w, 0.0], [0.0, 0.0]]), np.array([1.0, 0.0]))
     A = np.array([[0.0, 1.0], [-w * w, -2.0 * damping * w]])
     B = np.array([1.0, -2.0 * damping * w])
-    return _LinearFilter(A, B, channels)
+    return _ZohFilter(A, B)
 
 
-def _lowpass2(cutoff: float, damping: float, channels: int) -> _LinearFilter:
+def _lowpass2(cutoff: float, damping: float) -> _ZohFilter:
     """Order-2 low-pass ``w^2 / (s^2 + 2 zeta w s + w^2)``, states ``(y, y')``, output ``x[0]``."""
     w = cutoff
     A = np.array([[0.0, 1.0], [-w * w, -2.0 * damping * w]])
-    return _LinearFilter(A, np.array([0.0, w * w]), channels)
+    return _ZohFilter(A, np.array([0.0, w * w]))
+
+
+@nb.njit(cache=True)
+def _turn_about_vertical_into(angle, R, out):
+    """``out = Ry(angle) @ R`` (3, 3): ``R`` turned by ``angle`` (rad) about the base vertical."""
+    c, s = math.cos(angle), math.sin(angle)
+    for j in range(3):
+        r0, r2 = R[0, j], R[2, j]
+        out[0, j] = c * r0 + s * r2
+        out[1, j] = R[1, j]
+        out[2, j] = -s * r0 + c * r2
 
 
 # ----------------------------------------------------------------------------------------------
@@ -348,6 +368,101 @@ def _sf_direction_or_none(sample: Any) -> np.ndarray | None:
 # attitude mode
 
 
+#: The attitude block's parameter row (``[attitude]`` of defaults.toml): the heading high-pass
+#: as a continuous model (its exact discretisation for each step is made by the Python block).
+ATTITUDE = Layout("attitude", [
+    Field("yaw_washout_A", size=4, unit="1/s, 1/s^2",
+          doc="the heading high-pass's state matrix (2 x 2, row-major; order 1: a still 2nd "
+              "state)"),
+    Field("yaw_washout_B", size=2, unit="-, 1/s", doc="its input vector"),
+    Field("heading_drift_time_constant_s", unit="s",
+          doc="time constant of the heading drift correction", lower=0.0, lower_open=True),
+])
+#: The attitude block's state row.
+ATTITUDE_STATE = Layout("attitude_state", [
+    Field("chi_lp", unit="rad", doc="low-passed rotation about the vertical, mod 2 pi"),
+    Field("yaw_x", size=2, unit="rad, rad/s", doc="the heading high-pass's state (output first)"),
+    Field("R_a_prev", size=9, doc="the previous sample's aircraft orientation, row-major"),
+    Field("h_prev", unit="rad", doc="its residual heading (mod pi)"),
+    Field("w_prev", doc="that heading's weight"),
+])
+_A_YAW, _B_YAW = ATTITUDE.offset("yaw_washout_A"), ATTITUDE.offset("yaw_washout_B")
+_TAU_DRIFT = ATTITUDE.offset("heading_drift_time_constant_s")
+_CHI, _YAW_X, _RA_PREV, _H_PREV, _W_PREV = (
+    ATTITUDE_STATE.offset(n) for n in ("chi_lp", "yaw_x", "R_a_prev", "h_prev", "w_prev"))
+
+
+@nb.njit(cache=True)
+def attitude_step(par, x, R_a, w_a, dt, phi, gam, R_out, omega_out):
+    """One step of the attitude law (module docstring), in place.
+
+    Parameters
+    ----------
+    par : (len(ATTITUDE),) array
+        Parameter row.
+    x : (len(ATTITUDE_STATE),) array
+        State row, advanced by ``dt``.
+    R_a : (3, 3) array
+        The aircraft's orientation in machine frames (:func:`aircraft_orientation_BI`).
+    w_a : (3,) array
+        The aircraft's angular velocity, cockpit axes, rad/s.
+    dt : float
+        Step, s (> 0).
+    phi, gam : (2, 2), (2,) arrays
+        The heading high-pass discretised for ``dt`` (zero-order hold).
+    R_out : (3, 3) array
+        Receives the target orientation R_BI.
+    omega_out : (3,) array
+        Receives the target angular velocity, cockpit axes, rad/s.
+
+    Returns
+    -------
+    float
+        The heading washout's output HP(chi), rad.
+    """
+    R_prev = x[_RA_PREV:_RA_PREV + 9].reshape(3, 3)
+    # Increment of the rotation about the vertical: of the nose azimuth (mod pi) where it is
+    # defined, of the vertical-rate integral near the vertical (see the module docstring).
+    h, w_h = _residual_heading(R_a)
+    weight = min(w_h, x[_W_PREV])
+    dchi = 0.0
+    if weight > 0.0:
+        dchi += weight * _wrap_half_pi(h - x[_H_PREV])
+    if weight < 1.0:
+        v = np.empty(3)
+        log_so3_into(R_a @ R_prev.T, v)
+        dchi += (1.0 - weight) * v[1]
+    u = np.empty(1)
+    u[0] = dchi / dt
+    yx = x[_YAW_X:_YAW_X + 2].reshape(2, 1)
+    y_old = yx[0, 0]
+    _zoh_step(phi, gam, yx, u)
+    y_new = yx[0, 0]
+    # chi_lp = chi - HP(chi): advance it by the increment of chi minus that of HP(chi); its
+    # rate is u minus HP(chi)' at the new state.
+    chi_lp = x[_CHI] + dchi - (y_new - y_old)
+    chi_lp_rate = u[0] - (par[_A_YAW] * yx[0, 0] + par[_A_YAW + 1] * yx[1, 0]
+                          + par[_B_YAW] * u[0])
+    # Drift correction: the cockpit's azimuth (mod pi) should equal the washout's residual;
+    # only the vertical-rate parts of chi can make it differ.
+    _turn_about_vertical_into(-chi_lp, R_a, R_out)
+    h_T, w_T = _residual_heading(R_out)
+    if w_T > 0.0:
+        delta = w_T * _wrap_half_pi(h_T - y_new) * (1.0 - math.exp(-dt / par[_TAU_DRIFT]))
+        chi_lp += delta
+        chi_lp_rate += delta / dt
+    # Kept modulo 2 pi so a long flight of turns loses no precision.
+    x[_CHI] = chi_lp % (2.0 * math.pi)
+    R_prev[:, :] = R_a
+    x[_H_PREV], x[_W_PREV] = h, w_h
+    _turn_about_vertical_into(-x[_CHI], R_a, R_out)
+    # omega_T (base) = Ry(-chi_lp) omega_a (base) - chi_lp' e_y; in cockpit axes this is the
+    # aircraft's own rate minus chi_lp' times the vertical seen from the aircraft.
+    for k in range(3):
+        omega_out[k] = w_a[k] - chi_lp_rate * R_a[1, k]
+    return y_new
+
+
 class AttitudeCueing:
     """Attitude replication: pitch and roll one to one, heading as a washed-out transient.
 
@@ -362,7 +477,8 @@ class AttitudeCueing:
     :meth:`reset` starts it on a sample, :meth:`step` advances by ``dt`` to the next sample (a
     :meth:`step` without a prior :meth:`reset` resets on that sample). Inputs are any objects
     with the attributes of a ``FlightSample`` (``t_s``, ``R_nb``, ``euler_rad``,
-    ``omega_body_rad_s``, optionally ``specific_force_body_m_s2``).
+    ``omega_body_rad_s``, optionally ``specific_force_body_m_s2``). The step is one compiled
+    law, :func:`attitude_step`, on the :data:`ATTITUDE` row and an :data:`ATTITUDE_STATE` row.
     """
 
     mode = "attitude"
@@ -371,72 +487,55 @@ class AttitudeCueing:
         params = mode_params(params, AttitudeParams, "attitude")
         self.params = params
         self._yaw = _highpass(params.yaw_washout_order, params.yaw_washout_cutoff_rad_s,
-                              params.yaw_washout_damping, 1)
-        self._R_a_prev: np.ndarray | None = None
-        self._chi_lp = 0.0
-        self._h_prev = self._w_prev = 0.0
+                              params.yaw_washout_damping)
+        self._par = ATTITUDE.pack(
+            yaw_washout_A=self._yaw.A.ravel(), yaw_washout_B=self._yaw.B,
+            heading_drift_time_constant_s=params.heading_drift_time_constant_s)
+        self._x = np.zeros(len(ATTITUDE_STATE))
+        self._R = np.empty((3, 3))
+        self._omega = np.empty(3)
+        self._yaw_out = 0.0
+        self._reset = False
 
     @property
     def is_reset(self) -> bool:
         """Whether the block has a state (a sample has been seen since construction)."""
-        return self._R_a_prev is not None
+        return self._reset
 
     def reset(self, sample: Any) -> CueTarget:
         """Start on ``sample``: washout at rest, ``chi_lp`` = the aircraft's heading (so the
         cockpit starts with the middle ring at zero). Returns the target for that sample."""
         R_a = aircraft_orientation_BI(sample.R_nb)
-        self._chi_lp = _heading_of(sample, R_a)
-        self._yaw.x[:] = 0.0
-        self._R_a_prev = R_a
-        self._h_prev, self._w_prev = _residual_heading(R_a)
-        return self._target(sample, R_a, chi_lp_rate=0.0)
+        x = self._x
+        x[:] = 0.0
+        x[_CHI] = _heading_of(sample, R_a)
+        x[_RA_PREV:_RA_PREV + 9] = R_a.ravel()
+        x[_H_PREV], x[_W_PREV] = _residual_heading(R_a)
+        self._reset = True
+        self._yaw_out = 0.0
+        self._R[:] = rot_y(-x[_CHI]) @ R_a
+        self._omega[:] = P @ np.asarray(sample.omega_body_rad_s, dtype=float)
+        return self._target(sample)
 
     def step(self, sample: Any, dt: float) -> CueTarget:
         """Advance by ``dt`` (s) to ``sample`` and return the cue target for it."""
         dt = _check_dt(dt)
-        if self._R_a_prev is None:
+        if not self._reset:
             return self.reset(sample)
         R_a = aircraft_orientation_BI(sample.R_nb)
-        # Increment of the rotation about the vertical: of the nose azimuth (mod pi) where it is
-        # defined, of the vertical-rate integral near the vertical (see the module docstring).
-        h, w_h = _residual_heading(R_a)
-        weight = min(w_h, self._w_prev)
-        dchi = 0.0
-        if weight > 0.0:
-            dchi += weight * _wrap_half_pi(h - self._h_prev)
-        if weight < 1.0:
-            dchi += (1.0 - weight) * float(log_so3(R_a @ self._R_a_prev.T)[1])
-        u = np.array([dchi / dt])
-        y_old = float(self._yaw.x[0, 0])
-        self._yaw.step(u, dt)
-        y_new = float(self._yaw.x[0, 0])
-        # chi_lp = chi - HP(chi): advance it by the increment of chi minus that of HP(chi).
-        chi_lp = self._chi_lp + dchi - (y_new - y_old)
-        chi_lp_rate = float(u[0] - self._yaw.derivative(u)[0, 0])
-        # Drift correction: the cockpit's azimuth (mod pi) should equal the washout's residual;
-        # only the vertical-rate parts of chi can make it differ.
-        h_T, w_T = _residual_heading(rot_y(-chi_lp) @ R_a)
-        if w_T > 0.0:
-            tau = self.params.heading_drift_time_constant_s
-            delta = w_T * _wrap_half_pi(h_T - y_new) * (1.0 - math.exp(-dt / tau))
-            chi_lp += delta
-            chi_lp_rate += delta / dt
-        # Kept modulo 2 pi so a long flight of turns loses no precision.
-        self._chi_lp = chi_lp % (2.0 * math.pi)
-        self._R_a_prev, self._h_prev, self._w_prev = R_a, h, w_h
-        return self._target(sample, R_a, chi_lp_rate)
-
-    def _target(self, sample: Any, R_a: np.ndarray, chi_lp_rate: float) -> CueTarget:
-        R_T = rot_y(-self._chi_lp) @ R_a
-        # omega_T (base) = Ry(-chi_lp) omega_a (base) - chi_lp' e_y; in cockpit axes this is
-        # the aircraft's own rate minus chi_lp' times the vertical seen from the aircraft.
         w_a = P @ np.asarray(sample.omega_body_rad_s, dtype=float)
-        w_T = w_a - chi_lp_rate * R_a[1, :]
+        phi, gam = self._yaw.discrete(dt)
+        self._yaw_out = attitude_step(self._par, self._x, R_a, w_a, dt, phi, gam, self._R,
+                                      self._omega)
+        return self._target(sample)
+
+    def _target(self, sample: Any) -> CueTarget:
+        R_T = self._R
         return CueTarget(
             t_s=float(sample.t_s),
             R_BI=_readonly(R_T),
-            omega_I_rad_s=_readonly(w_T),
-            yaw_washout_rad=float(self._yaw.x[0, 0]),
+            omega_I_rad_s=_readonly(self._omega),
+            yaw_washout_rad=float(self._yaw_out),
             felt_gravity_I=_readonly(felt_gravity_direction_I(R_T)),
             aircraft_sf_direction_I=_sf_direction_or_none(sample),
             tilt_rate_limited=False,

@@ -39,13 +39,13 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numba as nb
 import numpy as np
 
-from ..model.kinematics import rot_y
-from ..rotations import angle_between, exp_so3, log_so3, minimal_rotation
+from ..blocks import Field, Layout
+from ..rotations import angle_between, exp_so3_into, log_so3_into, minimal_rotation_into
 from .attitude import (
     CueTarget,
-    P,
     _check_dt,
     _highpass,
     _lowpass2,
@@ -53,16 +53,138 @@ from .attitude import (
     _residual_heading,
     _sf_direction_or_none,
     _specific_force,
-    _unit,
+    _turn_about_vertical_into,
+    _zoh_step,
     felt_force_start_orientation,
     felt_gravity_direction_I,
 )
 from .params import CueingParams, SpecificForceParams, mode_params
 
-__all__ = ["SpecificForceCueing"]
+__all__ = ["SPECIFIC_FORCE", "SPECIFIC_FORCE_STATE", "SpecificForceCueing",
+           "specific_force_step"]
 
 #: |f_lp| (m/s^2) below which the specific force has no usable direction (free fall): hold tilt.
 _MIN_SF = 1e-3
+
+
+#: The specific-force block's parameter row (``[specific_force]`` of defaults.toml).
+SPECIFIC_FORCE = Layout("specific_force", [
+    Field("acceleration_scale", doc="scale of the acceleration part of the specific force",
+          lower=0.0),
+    Field("gravity_m_s2", unit="m/s^2", doc="gravity of unaccelerated flight", lower=0.0,
+          lower_open=True),
+    Field("tilt_rate_limit_rad_s", unit="rad/s", doc="largest tilt-coordination rate",
+          lower=0.0),
+    Field("yaw_washout_time_constant_s", unit="s",
+          doc="time constant returning the tilt's heading to zero", lower=0.0,
+          lower_open=True),
+    Field("onset_scale", doc="scale of the onset rotations", lower=0.0),
+])
+#: The specific-force block's state row.
+SPECIFIC_FORCE_STATE = Layout("specific_force_state", [
+    Field("lp_x", size=6, unit="m/s^2, m/s^3",
+          doc="the force low-pass's state (2 x 3, row-major: output, its rate)"),
+    Field("onset_x", size=6, unit="rad, rad/s",
+          doc="the onset high-pass's state (2 x 3, row-major: angle first)"),
+    Field("T", size=9, doc="the tilt rotation, row-major"),
+    Field("yaw", unit="rad", doc="the tilt's residual heading (mod pi)"),
+    Field("R_prev", size=9, doc="the previous target orientation, row-major"),
+])
+_K_ACC = SPECIFIC_FORCE.offset("acceleration_scale")
+_G = SPECIFIC_FORCE.offset("gravity_m_s2")
+_TILT_MAX = SPECIFIC_FORCE.offset("tilt_rate_limit_rad_s")
+_TAU_YAW = SPECIFIC_FORCE.offset("yaw_washout_time_constant_s")
+_ONSET = SPECIFIC_FORCE.offset("onset_scale")
+_LP, _ON, _T, _YAW, _RPREV = (SPECIFIC_FORCE_STATE.offset(n)
+                              for n in ("lp_x", "onset_x", "T", "yaw", "R_prev"))
+
+
+@nb.njit(cache=True)
+def _scaled_sf_I(par, f_body, R_nb, out):
+    """The aircraft's specific force with its acceleration part scaled, cockpit axes, into
+    ``out``: ``f = k (f - f_1g) + f_1g`` (body), ``f_1g = R_nb^T (0, 0, -g)``; then ``P f``."""
+    k, g = par[_K_ACC], par[_G]
+    f0, f1, f2 = f_body[0], f_body[1], f_body[2]
+    if k != 1.0:  # f = a - g: scale the acceleration a only, keep gravity (body axes)
+        f0 = k * (f0 + g * R_nb[2, 0]) - g * R_nb[2, 0]
+        f1 = k * (f1 + g * R_nb[2, 1]) - g * R_nb[2, 1]
+        f2 = k * (f2 + g * R_nb[2, 2]) - g * R_nb[2, 2]
+    out[0], out[1], out[2] = f1, f2, f0  # P: x_I = y_b, y_I = z_b, z_I = x_b
+
+
+@nb.njit(cache=True)
+def specific_force_step(par, x, f_body, R_nb, omega_body, dt, phi_lp, gam_lp, phi_on,
+                        gam_on, R_out, omega_out):
+    """One step of the specific-force law (module docstring), in place.
+
+    Parameters
+    ----------
+    par : (len(SPECIFIC_FORCE),) array
+        Parameter row.
+    x : (len(SPECIFIC_FORCE_STATE),) array
+        State row, advanced by ``dt``.
+    f_body, R_nb, omega_body : (3,), (3, 3), (3,) arrays
+        The sample's specific force (body, m/s^2), attitude (body -> NED) and body rates
+        (rad/s).
+    dt : float
+        Step, s (> 0).
+    phi_lp, gam_lp, phi_on, gam_on : (2, 2), (2,) arrays
+        The force low-pass and the onset high-pass discretised for ``dt`` (zero-order hold).
+    R_out : (3, 3) array
+        Receives the target orientation R_BI.
+    omega_out : (3,) array
+        Receives the target angular velocity (mean over the step), cockpit axes, rad/s.
+
+    Returns
+    -------
+    bool
+        Whether the tilt rate limit held the tilt back.
+    """
+    f_I = np.empty(3)
+    _scaled_sf_I(par, f_body, R_nb, f_I)
+    # Tilt coordination: low-passed specific force, direction followed at a limited rate.
+    lp = x[_LP:_LP + 6].reshape(2, 3)
+    _zoh_step(phi_lp, gam_lp, lp, f_I)
+    T = x[_T:_T + 9].reshape(3, 3)
+    n = math.sqrt(lp[0, 0] ** 2 + lp[0, 1] ** 2 + lp[0, 2] ** 2)
+    limited = False
+    A = np.empty((3, 3))
+    if n > _MIN_SF:
+        d = T[1, :].copy()  # base vertical (down) in cockpit axes
+        d_star = np.empty(3)
+        for k in range(3):
+            d_star[k] = -lp[0, k] / n
+        gap = angle_between(d, d_star)
+        turn = min(gap, par[_TILT_MAX] * dt)
+        limited = gap > turn
+        if turn > 0.0:
+            minimal_rotation_into(d, d_star, turn, A)
+            T[:, :] = T @ A.T
+    # Yaw washout of the tilt rotation: turn about the base vertical (felt gravity unchanged).
+    yaw, weight = _residual_heading(T)
+    if weight > 0.0:
+        correction = -yaw * weight * (1.0 - math.exp(-dt / par[_TAU_YAW]))
+        _turn_about_vertical_into(correction, T, A)
+        T[:, :] = A
+        yaw += correction
+    # Re-orthonormalise (one Newton step of the polar decomposition): T is a long product.
+    T[:, :] = 1.5 * T - 0.5 * (T @ T.T) @ T
+    x[_YAW] = yaw
+    # Onset rotations on top, in cockpit axes.
+    on = x[_ON:_ON + 6].reshape(2, 3)
+    w_I = np.empty(3)
+    w_I[0], w_I[1], w_I[2] = omega_body[1], omega_body[2], omega_body[0]  # P
+    for k in range(3):
+        w_I[k] *= par[_ONSET]
+    _zoh_step(phi_on, gam_on, on, w_I)
+    exp_so3_into(on[0], A)
+    R_out[:, :] = T @ A
+    R_prev = x[_RPREV:_RPREV + 9].reshape(3, 3)
+    log_so3_into(R_prev.T @ R_out, omega_out)
+    for k in range(3):
+        omega_out[k] /= dt
+    R_prev[:, :] = R_out
+    return limited
 
 
 class SpecificForceCueing:
@@ -78,7 +200,9 @@ class SpecificForceCueing:
     See the module docstring for the structure. :meth:`reset` starts the block on a sample (low
     pass at steady state, onset filter at rest, the cockpit at the aircraft's attitude without
     heading, turned so that the felt gravity already points along the specific force);
-    :meth:`step` advances by ``dt``. A :meth:`step` without a prior :meth:`reset` resets.
+    :meth:`step` advances by ``dt``. A :meth:`step` without a prior :meth:`reset` resets. The
+    step is one compiled law, :func:`specific_force_step`, on the :data:`SPECIFIC_FORCE` row and
+    a :data:`SPECIFIC_FORCE_STATE` row.
 
     Raises
     ------
@@ -92,80 +216,63 @@ class SpecificForceCueing:
     def __init__(self, params: CueingParams | SpecificForceParams | None = None) -> None:
         params = mode_params(params, SpecificForceParams, "specific_force")
         self.params = params
-        self._lp = _lowpass2(params.sf_lowpass_cutoff_rad_s, params.sf_lowpass_damping, 3)
-        self._onset = _highpass(2, params.onset_cutoff_rad_s, params.onset_damping, 3)
-        self._T: np.ndarray | None = None
-        self._R_prev = np.eye(3)
-        self._yaw = 0.0
+        self._lp = _lowpass2(params.sf_lowpass_cutoff_rad_s, params.sf_lowpass_damping)
+        self._onset = _highpass(2, params.onset_cutoff_rad_s, params.onset_damping)
+        self._par = SPECIFIC_FORCE.pack(
+            acceleration_scale=params.acceleration_scale, gravity_m_s2=params.gravity_m_s2,
+            tilt_rate_limit_rad_s=params.tilt_rate_limit_rad_s,
+            yaw_washout_time_constant_s=params.yaw_washout_time_constant_s,
+            onset_scale=params.onset_scale)
+        self._x = np.zeros(len(SPECIFIC_FORCE_STATE))
+        self._R = np.empty((3, 3))
+        self._omega = np.empty(3)
+        self._reset = False
 
     @property
     def is_reset(self) -> bool:
         """Whether the block has a state (a sample has been seen since construction)."""
-        return self._T is not None
+        return self._reset
 
-    def _scaled_sf_I(self, sample: Any) -> np.ndarray:
-        f = _specific_force(sample)
-        k = self.params.acceleration_scale
-        if k != 1.0:
-            # f = a - g: scale the acceleration a only, keep gravity (body axes).
-            R_nb = np.asarray(sample.R_nb, dtype=float)
-            f_1g = R_nb.T @ np.array([0.0, 0.0, -self.params.gravity_m_s2])
-            f = k * (f - f_1g) + f_1g
-        return P @ f
+    def _inputs(self, sample: Any) -> tuple[np.ndarray, np.ndarray]:
+        return _specific_force(sample), np.asarray(sample.R_nb, dtype=float)
 
     def reset(self, sample: Any) -> CueTarget:
         """Start on ``sample``; returns the target for it."""
-        f = self._scaled_sf_I(sample)
-        self._lp.x[:] = 0.0
-        self._lp.x[0] = f
-        self._onset.x[:] = 0.0
+        f_body, R_nb = self._inputs(sample)
+        f = np.empty(3)
+        _scaled_sf_I(self._par, f_body, R_nb, f)
+        x = self._x
+        x[:] = 0.0
+        x[_LP:_LP + 3] = f  # the low-pass at steady state on it (its rate row stays zero)
         T = felt_force_start_orientation(sample, f)  # (below _MIN_SF the attitude alone)
-        self._T = T
-        self._yaw = _residual_heading(T)[0]
-        self._R_prev = T.copy()
-        return self._target(sample, T, np.zeros(3), limited=False)
+        x[_T:_T + 9] = T.ravel()
+        x[_YAW] = _residual_heading(T)[0]
+        x[_RPREV:_RPREV + 9] = T.ravel()
+        self._R[:] = T
+        self._omega[:] = 0.0
+        self._reset = True
+        return self._target(sample, limited=False)
 
     def step(self, sample: Any, dt: float) -> CueTarget:
         """Advance by ``dt`` (s) to ``sample`` and return the cue target for it."""
         dt = _check_dt(dt)
-        if self._T is None:
+        if not self._reset:
             return self.reset(sample)
-        p = self.params
-        # Tilt coordination: low-passed specific force, direction followed at a limited rate.
-        f_lp = self._lp.step(self._scaled_sf_I(sample), dt)[0]
-        T = self._T
-        d = T[1, :]  # base vertical (down) in cockpit axes
-        limited = False
-        if np.linalg.norm(f_lp) > _MIN_SF:
-            d_star = -_unit(f_lp)
-            gap = angle_between(d, d_star)
-            turn = min(gap, p.tilt_rate_limit_rad_s * dt)
-            limited = gap > turn
-            if turn > 0.0:
-                T = T @ minimal_rotation(d, d_star, turn).T
-        # Yaw washout of the tilt rotation: turn about the base vertical (felt gravity unchanged).
-        yaw, weight = _residual_heading(T)
-        if weight > 0.0:
-            correction = -yaw * weight * (1.0 - math.exp(-dt / p.yaw_washout_time_constant_s))
-            T = rot_y(correction) @ T
-            yaw += correction
-        # Re-orthonormalise (one Newton step of the polar decomposition): T is a long product.
-        T = 1.5 * T - 0.5 * T @ T.T @ T
-        self._T, self._yaw = T, yaw
-        # Onset rotations on top, in cockpit axes.
-        w_I = P @ np.asarray(sample.omega_body_rad_s, dtype=float)
-        beta = self._onset.step(p.onset_scale * w_I, dt)[0]
-        R_T = T @ exp_so3(beta)
-        omega = log_so3(self._R_prev.T @ R_T) / dt
-        self._R_prev = R_T
-        return self._target(sample, R_T, omega, limited)
+        f_body, R_nb = self._inputs(sample)
+        phi_lp, gam_lp = self._lp.discrete(dt)
+        phi_on, gam_on = self._onset.discrete(dt)
+        limited = specific_force_step(
+            self._par, self._x, f_body, R_nb, np.asarray(sample.omega_body_rad_s, dtype=float),
+            dt, phi_lp, gam_lp, phi_on, gam_on, self._R, self._omega)
+        return self._target(sample, limited=bool(limited))
 
-    def _target(self, sample: Any, R_T: np.ndarray, omega: np.ndarray, limited: bool) -> CueTarget:
+    def _target(self, sample: Any, *, limited: bool) -> CueTarget:
+        R_T = self._R
         return CueTarget(
             t_s=float(sample.t_s),
             R_BI=_readonly(R_T),
-            omega_I_rad_s=_readonly(omega),
-            yaw_washout_rad=float(self._yaw),
+            omega_I_rad_s=_readonly(self._omega),
+            yaw_washout_rad=float(self._x[_YAW]),
             felt_gravity_I=_readonly(felt_gravity_direction_I(R_T)),
             aircraft_sf_direction_I=_sf_direction_or_none(sample),
             tilt_rate_limited=bool(limited),
