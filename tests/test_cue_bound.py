@@ -88,6 +88,6 @@ def test_the_frontier_trades_one_channel_for_the_other():
     s = [p.sf_direction_ratio for p in b.points]
     assert r[0] <= r[1] + 1e-6 <= r[2] + 2e-6
     assert s[0] + 2e-6 >= s[1] + 1e-6 >= s[2]
-    assert r[0] < 0.05 and s[2] < 0.05  # each end does well on its own channel
+    assert r[0] < 0.5 * r[2] and s[2] < 0.5 * s[0]  # each end favours its own channel
     # A still cockpit (tilted to the first sample) is one candidate: the best mean is no worse.
     assert b.points[1].mean_ratio <= 1.0

@@ -12,21 +12,26 @@ The problem (:func:`frontier`)
     alone. A cockpit that only rotates feels gravity; its felt-force direction ``u`` moves in
     cockpit axes as ``u' = u x omega`` (``omega`` its angular velocity, cockpit axes).
     Linearised about upright (``u = (0, -1, 0) + (x1, 0, x2)``, small ``x``) this is ``x1' =
-    -omega_z``, ``x2' = omega_x``: rolling (about z) and pitching (about x) tilt the felt force,
-    yawing (about the felt vertical y) does not. So the cockpit is given by the two rate
-    signals ``omega_x``, ``omega_z`` and the start tilt; ``omega_y`` reproduces the aircraft's
-    exactly (error zero). Both pilots' perceptions are the metric's vestibular model, which is
-    linear (:mod:`spheresim.perception.vestibular`): the cockpit's perceived rotation is
-    ``C omega`` and the direction of its perceived force ``(O x1, -1, O x2)``, with ``C``,
-    ``O`` the canal and otolith operators over the flight (built from the model's own
-    functions, so they include its adaptation to the first sample). The aircraft's perceived
-    force direction enters through its azimuthal-equidistant coordinates about upright (exact
-    distance from upright), the angle between the two perceived forces is taken as the
-    distance of their coordinates (exact to second order), and each channel keeps the
-    metric's thresholds (dead zones) and weights. Each channel's ratio ``r`` (rotation), ``s``
-    (force direction) is then a norm of convex functions of the unknowns, hence convex, and
-    the set of reachable ``(r, s)`` is convex: minimising ``r + lam s`` over ``lam`` traces
-    its whole lower-left frontier, and ``lam = 1`` gives the lowest mean ratio.
+    -omega_z - omega_y x2``, ``x2' = omega_x + omega_y x1``: rolling (about z) and pitching
+    (about x) tilt the felt force, yawing (about the felt vertical y) only turns the tilt about
+    the vertical. ``omega_y`` is the aircraft's (its error zero), so the cockpit is given by the
+    two rate signals ``omega_x``, ``omega_z`` and the start tilt, and the tilt is linear in
+    them. The cockpit's first rate is the aircraft's: both vestibular models start adapted to
+    their first sample, and a different first rate would be a rotation the model never
+    perceives, not a cue. Both pilots' perceptions are the metric's vestibular model, which is
+    linear (:mod:`spheresim.perception.vestibular`): the cockpit's perceived rotation is ``C
+    omega`` and the direction of its perceived force ``(O x1, -1, O x2)``, with ``C``, ``O`` the
+    canal and otolith operators over the flight (built from the model's own functions, so they
+    include its adaptation to the first sample). The aircraft's perceived force direction enters
+    through its azimuthal-equidistant coordinates about upright (exact distance from upright),
+    the angle between the two perceived forces is taken as the distance of their coordinates
+    (exact to second order), and each channel keeps the metric's thresholds (dead zones) and
+    weights. Each channel's ratio ``r`` (rotation), ``s`` (force direction) is then a norm of
+    convex functions of the unknowns, hence convex, and the set of reachable ``(r, s)`` is
+    convex: minimising ``r^2 + lam s^2`` (smooth, where the norms have a kink at zero) over
+    ``lam`` traces its lower-left frontier; the lowest mean ratio is read off the traced points
+    (so it is reached at least that well). The cockpit motion found is checked by integrating
+    its rotation exactly and scoring it with the metric itself (docs/fly.md).
 What it is
     A bound for the linearised cockpit with *no* machine limits (rates, accelerations, the
     gimbal lock) and with the whole flight known in advance: a real cueing does worse. It is
@@ -161,6 +166,7 @@ class _Problem:
         self.C = LinearOperator(lambda u: perceived_rotation(tt, u), n)
         self.O = LinearOperator(lambda u: perceived_specific_force(tt, u), n)
         self.A = perceived_rotation(tt, omega_a)  # the aircraft pilot's perceived rotation
+        self.w0 = omega_a[0].copy()
         p = perceived_force_direction(tt, f_a)
         size = np.linalg.norm(p, axis=1)
         u = p / np.maximum(size, 1e-12)[:, None]
@@ -232,10 +238,18 @@ class _Problem:
         return r, s, gr, gs
 
     def solve(self, lam: float, z0: np.ndarray, maxiter: int) -> np.ndarray:
-        def f(z):
+        def f(z):  # the squares: smooth (a ratio is a norm, with a kink at zero)
             r, s, gr, gs = self.ratios_and_grads(z)
-            return r + lam * s, gr + lam * gs
-        res = minimize(f, z0, jac=True, method="L-BFGS-B",
+            return r * r + lam * s * s, 2.0 * r * gr + 2.0 * lam * s * gs
+        # The cockpit's first rate is the aircraft's: both pilots' canals start adapted to
+        # their first sample, so a free first rate would be a rotation the model never
+        # perceives (the optimiser found that: a loop flown with the cockpit still).
+        bounds = [(None, None)] * len(z0)
+        bounds[0] = (self.w0[0], self.w0[0])
+        bounds[self.n] = (self.w0[2], self.w0[2])
+        z0 = z0.copy()
+        z0[0], z0[self.n] = self.w0[0], self.w0[2]
+        res = minimize(f, z0, jac=True, method="L-BFGS-B", bounds=bounds,
                        options={"maxiter": maxiter, "maxcor": 30, "ftol": 1e-10,
                                 "gtol": 1e-9})
         return res.x
@@ -255,12 +269,13 @@ def frontier(t_s: np.ndarray, omega_a_I: np.ndarray, sf_a_I: np.ndarray, *,
     gravity_m_s2 : float
         Gravity.
     lams : sequence of float, optional
-        Weights of the force channel against the rotation channel (default: 9 from 0.1 to 10).
+        Weights of the force channel's square against the rotation channel's (default: 13 from
+        0.05 to 20).
     maxiter : int
         L-BFGS iterations per weight.
     """
     pb = _Problem(t_s, np.asarray(omega_a_I, float), np.asarray(sf_a_I, float), gravity_m_s2)
-    lams = np.geomspace(0.1, 10.0, 9) if lams is None else np.asarray(lams, dtype=float)
+    lams = np.geomspace(0.05, 20.0, 13) if lams is None else np.asarray(lams, dtype=float)
     # Start from the still cockpit tilted to the aircraft's first force (ratios <= 1).
     z = np.zeros(2 * pb.n + 2)
     z[2 * pb.n:] = pb.a[0]
