@@ -70,10 +70,12 @@ def test_a_flight_a_rotating_cockpit_can_copy_is_copied_to_zero_error():
     # Gravity's reaction turning with the aircraft's own pitch: the cockpit pitching as the
     # aircraft gives both pilots the same motion, so the best trade is (0, 0).
     t, w, f = _pitching_flight(n=600, dt=0.02)
-    b = frontier(t, w, f, lams=[1.0])
+    b = frontier(t, w, f, lams=[1.0], verify=True)
     p = b.points[0]
     assert p.rotation_ratio < 0.02 and p.sf_direction_ratio < 0.05
     assert b.goals_reachable
+    # The motion found, its rotation integrated exactly and scored by the metric itself.
+    assert b.verified is not None and max(b.verified) < 0.05
 
 
 def test_the_frontier_trades_one_channel_for_the_other():

@@ -138,6 +138,9 @@ class FlightBound:
     best_worst_channel: float
     goals_reachable: bool
     sf_from_seat_p90_deg: float
+    #: the best-mean point's cockpit motion, its rotation integrated exactly (no linearisation)
+    #: and scored by the metric itself: (rotation ratio, force-direction ratio)
+    verified: tuple[float, float] | None = None
 
     def as_dict(self) -> dict:
         """For JSON."""
@@ -160,6 +163,7 @@ class _Problem:
         omega_a = np.column_stack([np.interp(tt, t, omega_a[:, k]) for k in range(3)])
         f_a = np.column_stack([np.interp(tt, t, f_a[:, k]) for k in range(3)])
         self.n, self.h = n, float(tt[1] - tt[0])
+        self.tt, self.omega_a, self.f_a, self.g = tt, omega_a, f_a, gravity_m_s2
         # The cockpit yaws as the aircraft (about its own y, error zero); the phase of that
         # yaw turns the tilt: rot[k] = exp(i h sum_{j<k} wy[j]).
         self.rot = np.exp(1j * self.h * np.concatenate([[0.0], np.cumsum(omega_a[:-1, 1])]))
@@ -237,6 +241,30 @@ class _Problem:
         gs = np.concatenate([-K.imag, -K.real, [H.sum().real, -H.sum().imag]])
         return r, s, gr, gs
 
+    def metric_of(self, z: np.ndarray) -> tuple[float, float]:
+        """The cue-quality metric itself of the cockpit motion ``z``: its rates ``(omega_x,
+        omega_a_y, omega_z)`` held over each step, the rotation integrated exactly from the
+        start tilt (no linearisation), the felt force at the rotation centre."""
+        from ..perception.metrics import cockpit_specific_force_I, cue_quality
+        from ..rotations import exp_so3, minimal_rotation
+
+        wx, wz, x10, x20 = self.split(z)
+        W = np.column_stack([wx, self.omega_a[:, 1], wz])
+        u0 = np.array([x10, -1.0, x20]) / math.sqrt(1.0 + x10 * x10 + x20 * x20)
+        up = np.array([0.0, -1.0, 0.0])
+        # R^T e_y = -u0 (felt force u0): R = M^T with M turning upright's felt force to u0.
+        R = minimal_rotation(up, u0, math.acos(max(-1.0, min(1.0, float(-u0[1]))))).T
+        steps = exp_so3(W * self.h)
+        Rs = np.empty((self.n, 3, 3))
+        for k in range(self.n):
+            Rs[k] = R
+            R = R @ steps[k]
+        f_c = cockpit_specific_force_I(self.tt, Rs, W, head_offset_m=np.zeros(3),
+                                       gravity_m_s2=self.g)
+        q = cue_quality(self.tt, aircraft_omega_I=self.omega_a, aircraft_sf_I=self.f_a,
+                        cockpit_omega_I=W, cockpit_sf_I=f_c, gravity_m_s2=self.g)
+        return float(q.angular_velocity_ratio or 0.0), float(q.sf_direction_ratio or 0.0)
+
     def solve(self, lam: float, z0: np.ndarray, maxiter: int) -> np.ndarray:
         def f(z):  # the squares: smooth (a ratio is a norm, with a kink at zero)
             r, s, gr, gs = self.ratios_and_grads(z)
@@ -257,7 +285,7 @@ class _Problem:
 
 def frontier(t_s: np.ndarray, omega_a_I: np.ndarray, sf_a_I: np.ndarray, *,
              gravity_m_s2: float = 9.80665, lams: Any = None,
-             maxiter: int = 400) -> FlightBound:
+             maxiter: int = 400, verify: bool = False) -> FlightBound:
     """The frontier of the two ratios on one flight (module docstring).
 
     Parameters
@@ -273,24 +301,30 @@ def frontier(t_s: np.ndarray, omega_a_I: np.ndarray, sf_a_I: np.ndarray, *,
         0.05 to 20).
     maxiter : int
         L-BFGS iterations per weight.
+    verify : bool
+        Also score the best-mean point's cockpit motion with the metric itself
+        (:attr:`FlightBound.verified`).
     """
     pb = _Problem(t_s, np.asarray(omega_a_I, float), np.asarray(sf_a_I, float), gravity_m_s2)
     lams = np.geomspace(0.05, 20.0, 13) if lams is None else np.asarray(lams, dtype=float)
     # Start from the still cockpit tilted to the aircraft's first force (ratios <= 1).
     z = np.zeros(2 * pb.n + 2)
     z[2 * pb.n:] = pb.a[0]
-    points = []
+    points, best_z, best = [], z, math.inf
     for lam in sorted(lams, key=lambda v: abs(math.log(v))):  # from lam = 1 outwards
         z = pb.solve(float(lam), z, maxiter)  # warm start from the neighbouring weight
         r, s, _, _ = pb.ratios_and_grads(z)
         points.append(BoundPoint(float(lam), r, s))
+        if r + s < best:
+            best, best_z = r + s, z
     points.sort(key=lambda p: p.lam)
     means = [p.mean_ratio for p in points]
     worst = [max(p.rotation_ratio, p.sf_direction_ratio) for p in points]
     reachable = any(p.mean_ratio <= GOAL_MEAN and max(p.rotation_ratio, p.sf_direction_ratio)
                     <= GOAL_CHANNEL for p in points)
     return FlightBound(tuple(points), float(min(means)), float(min(worst)), bool(reachable),
-                       float(np.percentile(pb.theta_deg, 90)))
+                       float(np.percentile(pb.theta_deg, 90)),
+                       pb.metric_of(best_z) if verify else None)
 
 
 def _plot(results: dict, measured: dict, path: Path) -> None:
@@ -367,19 +401,24 @@ def main(argv: list[str] | None = None) -> int:
             t = np.asarray(tr.t_s, dtype=float)
             w = np.asarray(tr.omega_body_rad_s) @ _P.T
             f = np.asarray(tr.specific_force_body_m_s2) @ _P.T
-            results[name] = frontier(t, w, f, gravity_m_s2=machine.gravity)
+            results[name] = frontier(t, w, f, gravity_m_s2=machine.gravity, verify=True)
             q = cue_target_quality(tr, machine, make_cueing("perceptual", limits=limits))
             measured[name] = (q.angular_velocity_ratio, q.sf_direction_ratio)
             bar.advance(task)
     tab = Table(title="Best any cueing can do (linearised cockpit, no machine limits)")
-    for col in ("flight", "force p90 from seat", "best mean", "best worst channel",
-                "goals reachable", "perceptual mean (cue target)"):
+    for col in ("flight", "force p90 from seat", "best mean (rotation / force)",
+                "the same motion, exact", "best worst channel", "goals reachable",
+                "perceptual (cue target)"):
         tab.add_column(col)
     for name, b in results.items():
         r, s = measured[name]
-        tab.add_row(name, f"{b.sf_from_seat_p90_deg:.0f} deg", f"{b.best_mean_ratio:.2f}",
+        bp = min(b.points, key=lambda p: p.mean_ratio)
+        vr, vs = b.verified if b.verified else (math.nan, math.nan)
+        tab.add_row(name, f"{b.sf_from_seat_p90_deg:.0f} deg",
+                    f"{bp.mean_ratio:.2f} ({bp.rotation_ratio:.2f} / {bp.sf_direction_ratio:.2f})",
+                    f"{0.5 * (vr + vs):.2f} ({vr:.2f} / {vs:.2f})",
                     f"{b.best_worst_channel:.2f}", "yes" if b.goals_reachable else "no",
-                    f"{0.5 * (r + s):.2f}")
+                    f"{0.5 * (r + s):.2f} ({r:.2f} / {s:.2f})")
     Console().print(tab)
     (out / "cue_bound.json").write_text(json.dumps(
         {k: v.as_dict() | {"perceptual_cue_target": measured[k]} for k, v in results.items()},
