@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from spheresim.report.fly_figures import NEAR_VERTICAL_DEG, continuous_euler_deg
-from spheresim.sources.base import _euler321_to_R
+from spheresim.sources.base import euler321_to_R
 
 
 def recorded(R_nb: np.ndarray) -> np.ndarray:
@@ -33,7 +33,7 @@ def test_a_loop_climbs_to_360_deg_pitch_with_no_roll_or_heading_jump():
 
 def test_a_barrel_roll_to_the_right_rolls_positive_to_360():
     phi = np.linspace(0.0, 2 * np.pi, 361)
-    R = _euler321_to_R(phi, np.full_like(phi, np.radians(20)), np.zeros_like(phi))
+    R = euler321_to_R(phi, np.full_like(phi, np.radians(20)), np.zeros_like(phi))
     rec = recorded(R)
     c = continuous_euler_deg(rec)
     np.testing.assert_allclose(c[:, 0], np.degrees(phi), atol=1e-6)
@@ -47,7 +47,7 @@ def test_a_barrel_roll_to_the_right_rolls_positive_to_360():
        st.tuples(*[st.floats(-np.pi, np.pi)] * 3))
 def test_the_continuous_angles_are_the_same_orientation(rates, start):
     # A smooth random path (piecewise constant body rates, 10 ms samples) from a random start.
-    R0 = _euler321_to_R(*start)
+    R0 = euler321_to_R(*start)
     mats = [R0]
     for w in rates:
         step = Rotation.from_rotvec(np.array(w) * 0.01).as_matrix()
@@ -55,7 +55,7 @@ def test_the_continuous_angles_are_the_same_orientation(rates, start):
             mats.append(mats[-1] @ step)
     R = np.array(mats)
     c = np.radians(continuous_euler_deg(recorded(R)))
-    back = _euler321_to_R(c[:, 0], c[:, 1], c[:, 2])
+    back = euler321_to_R(c[:, 0], c[:, 1], c[:, 2])
     err = Rotation.from_matrix(np.swapaxes(back, 1, 2) @ R).magnitude()
     near = np.abs(np.cos(c[:, 1])) < np.sin(np.radians(NEAR_VERTICAL_DEG)) + 1e-12
     assert np.all(err[~near] < 1e-6)  # the same orientation ...
@@ -75,6 +75,6 @@ def test_the_cockpit_curve_starts_on_the_aircraft_branch_without_a_jump():
     # An aircraft at 370 deg of roll (one turn done) and a cockpit a little behind it: the
     # cockpit's first sample is its own orientation, on the aircraft's turn count.
     phi = np.radians(np.linspace(365.0, 370.0, 6))
-    R = _euler321_to_R(phi - np.radians(3.0), np.zeros(6), np.zeros(6))
+    R = euler321_to_R(phi - np.radians(3.0), np.zeros(6), np.zeros(6))
     c = continuous_euler_deg(recorded(R), start_near_rad=np.array([phi[0], 0.0, 0.0]))
     np.testing.assert_allclose(c[:, 0], np.degrees(phi) - 3.0, atol=1e-6)

@@ -30,7 +30,7 @@ from spheresim.runtime.clock import FakeClock
 from spheresim.runtime.live_chain import CheckedSample
 from spheresim.runtime.log import SOURCE_COLUMNS, SourceFields, read_log
 from spheresim.runtime.log_flight import CUE_QUALITY_KEYS, cue_quality_of_log, describe_cue_quality
-from spheresim.sources.base import _euler321_to_R
+from spheresim.sources.base import euler321_to_R
 from spheresim.sources.csv_source import body_rates_from_orientation
 
 G = 9.80665
@@ -49,7 +49,7 @@ def _flight(duration_s, *, with_force):
     reaction to gravity in body axes, ``R_nb^T (0, 0, -g)``: an aircraft that only rotates."""
     t = np.arange(0.0, duration_s + 1e-9, 0.01)
     roll, pitch, heading = 0.5 * np.sin(0.9 * t), 0.2 * np.sin(0.5 * t), np.zeros_like(t)
-    R = _euler321_to_R(roll, pitch, heading)
+    R = euler321_to_R(roll, pitch, heading)
     w = body_rates_from_orientation(t, R)
     f = np.einsum("nji,j->ni", R, np.array([0.0, 0.0, -G])) if with_force else None
     return t, np.degrees(np.c_[roll, pitch, heading]), w, f

@@ -25,7 +25,7 @@ from spheresim.runtime import (
 )
 from spheresim.runtime.commands import KeyboardCommands, parse_command
 from spheresim.sources import CSVSource, JSBSimSource, collect
-from spheresim.sources.base import FlightSample, FlightTrace, _euler321_to_R
+from spheresim.sources.base import FlightSample, FlightTrace, euler321_to_R
 
 TWO_PI = 2 * math.pi
 FAST = SupervisorConfig(soft_start_s=0.5, resume_soft_start_s=0.3, home_rate_fraction=1.0,
@@ -49,7 +49,7 @@ def synthetic_trace(duration_s=4.0, rate_hz=100.0, roll_rate=0.4, pitch_amp=0.3)
     roll = np.mod(roll_rate * t + math.pi, TWO_PI) - math.pi
     pitch = pitch_amp * np.sin(0.8 * t)
     heading = np.zeros_like(t)
-    R = _euler321_to_R(roll, pitch, heading)
+    R = euler321_to_R(roll, pitch, heading)
     from spheresim.sources.csv_source import body_rates_from_orientation
     w = body_rates_from_orientation(t, R)
     return FlightTrace(t_s=t, R_nb=R, euler_rad=np.c_[roll, pitch, heading],
@@ -159,7 +159,7 @@ def test_homing_goes_the_shortest_way_round_and_the_run_ends_parked(machine, rol
 def test_soft_start_is_smooth_from_home_to_a_banked_aircraft(machine):
     # the aircraft is already banked 60 deg and pitched 20 deg when the run starts
     tr = synthetic_trace(5.0, roll_rate=0.0, pitch_amp=0.0)
-    R = _euler321_to_R(np.full(len(tr), 1.05), np.full(len(tr), 0.35), np.zeros(len(tr)))
+    R = euler321_to_R(np.full(len(tr), 1.05), np.full(len(tr), 0.35), np.zeros(len(tr)))
     tr = FlightTrace(t_s=tr.t_s, R_nb=R, euler_rad=np.c_[np.full(len(tr), 1.05),
                                                         np.full(len(tr), 0.35), np.zeros(len(tr))],
                      omega_body_rad_s=np.zeros((len(tr), 3)))
@@ -234,8 +234,8 @@ def test_packet_loss_garbage_and_nan_never_move_the_rings_unsafely(machine, roll
         if r < 0.40:  # a valid-looking rotation from nowhere
             R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
             R = R * np.sign(np.linalg.det(R))
-            from spheresim.sources.base import _R_to_euler321
-            return ns(t_s=s.t_s, R_nb=R, euler_rad=_R_to_euler321(R),
+            from spheresim.sources.base import R_to_euler321
+            return ns(t_s=s.t_s, R_nb=R, euler_rad=R_to_euler321(R),
                       omega_body_rad_s=s.omega_body_rad_s)
         if r < 0.42:
             return ns(t_s=s.t_s - 5.0, R_nb=s.R_nb, euler_rad=s.euler_rad,
@@ -516,7 +516,7 @@ def _random_stream_run(events, seed, rate_hz):
             return rng.bytes(8)
         if kind == "jump":  # a valid sample of a different attitude
             e = rng.uniform([-3, -1.5, 0], [3, 1.5, 6])
-            return FlightSample(t_s=s.t_s, R_nb=_euler321_to_R(*e), euler_rad=e,
+            return FlightSample(t_s=s.t_s, R_nb=euler321_to_R(*e), euler_rad=e,
                                 omega_body_rad_s=np.zeros(3))
         if kind in ("estop", "reset", "start", "park"):
             loop.command(kind, "hypothesis")

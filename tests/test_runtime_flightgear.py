@@ -17,7 +17,7 @@ from spheresim.cueing.attitude import aircraft_orientation_BI, felt_gravity_dire
 from spheresim.model.kinematics import orientation
 from spheresim.model.machine import load_machine
 from spheresim.runtime import RealTimeLoop, SupervisorConfig
-from spheresim.sources.base import _euler321_to_R
+from spheresim.sources.base import euler321_to_R
 from spheresim.sources.live import open_live_source
 
 FAST = SupervisorConfig(soft_start_s=0.5, resume_soft_start_s=0.3, home_rate_fraction=1.0,
@@ -147,7 +147,7 @@ def test_the_pilot_feels_the_aircrafts_up_while_live(flown):
     q = np.c_[h["theta_rad"], h["psi_rad"], h["phi_rad"]][live]
     eul = np.radians(np.c_[h["source_roll_deg"], h["source_pitch_deg"],
                            h["source_heading_deg"]])[live]
-    R_nb = _euler321_to_R(eul[:, 0], eul[:, 1], eul[:, 2])
+    R_nb = euler321_to_R(eul[:, 0], eul[:, 1], eul[:, 2])
     up_cockpit = np.array([felt_gravity_direction_I(orientation(x)) for x in q])
     up_aircraft = np.array([felt_gravity_direction_I(aircraft_orientation_BI(r)) for r in R_nb])
     # The shaped, tracked reference trails the aircraft: the cockpit's "up" must be the

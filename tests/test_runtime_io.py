@@ -32,7 +32,7 @@ from spheresim.runtime import (
 from spheresim.runtime import drives as dr
 from spheresim.runtime.cli_run import add_replay_parser, add_run_parser
 from spheresim.runtime.log import RunLog, events_path_for
-from spheresim.sources.base import FlightTrace, _euler321_to_R
+from spheresim.sources.base import FlightTrace, euler321_to_R
 
 FAST = SupervisorConfig(soft_start_s=0.5, resume_soft_start_s=0.3, home_rate_fraction=1.0,
                         home_accel_fraction=0.5)
@@ -47,7 +47,7 @@ def trace(duration_s=3.0, rate_hz=100.0):
     t = np.arange(0.0, duration_s + 1e-9, 1.0 / rate_hz)
     roll = 0.5 * np.sin(0.9 * t)
     pitch = 0.2 * np.sin(0.5 * t)
-    R = _euler321_to_R(roll, pitch, np.zeros_like(t))
+    R = euler321_to_R(roll, pitch, np.zeros_like(t))
     from spheresim.sources.csv_source import body_rates_from_orientation
     return FlightTrace(t_s=t, R_nb=R, euler_rad=np.c_[roll, pitch, np.zeros_like(t)],
                        omega_body_rad_s=body_rates_from_orientation(t, R), name="test")
@@ -323,10 +323,10 @@ def test_log_writer_does_not_block_and_counts_drops(tmp_path):
 _CRASH_CHILD = textwrap.dedent("""
     import sys, numpy as np
     from spheresim.runtime import RealTimeLoop, PacedTraceSource, SupervisorConfig
-    from spheresim.sources.base import FlightTrace, _euler321_to_R
+    from spheresim.sources.base import FlightTrace, euler321_to_R
     t = np.arange(0.0, 60.0, 0.01)
     roll = 0.5 * np.sin(0.9 * t)
-    R = _euler321_to_R(roll, 0 * t, 0 * t)
+    R = euler321_to_R(roll, 0 * t, 0 * t)
     tr = FlightTrace(t_s=t, R_nb=R, euler_rad=np.c_[roll, 0 * t, 0 * t],
                      omega_body_rad_s=np.zeros((len(t), 3)))
     loop = RealTimeLoop(PacedTraceSource(tr), "as-built", controller="lqr", keyboard=False,

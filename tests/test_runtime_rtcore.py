@@ -389,11 +389,11 @@ def test_python_and_compiled_controllers_fly_the_same_loop(machine, controller):
     # are equal to 1e-9 (docs/architecture.md), so any aliasing would show as a difference.
     from spheresim.runtime import PacedTraceSource, RealTimeLoop
     from spheresim.runtime.clock import FakeClock
-    from spheresim.sources.base import FlightTrace, _euler321_to_R
+    from spheresim.sources.base import FlightTrace, euler321_to_R
 
     t = np.arange(0.0, 2.5, 0.01)
     roll = 0.6 * np.sin(1.3 * t)
-    tr = FlightTrace(t_s=t, R_nb=_euler321_to_R(roll, 0 * t, 0 * t),
+    tr = FlightTrace(t_s=t, R_nb=euler321_to_R(roll, 0 * t, 0 * t),
                      euler_rad=np.c_[roll, 0 * t, 0 * t], omega_body_rad_s=np.zeros((len(t), 3)))
     runs = []
     for compiled in (True, False):

@@ -26,7 +26,7 @@ from spheresim.runtime import (
 from spheresim.runtime.limits import CommandLimiter, ReferenceGuard
 from spheresim.runtime.live_chain import SampleGate
 from spheresim.runtime.paths import HomePath, KinematicLimits, SoftStart, nearest_home, smoothstep
-from spheresim.sources.base import FlightSample, _euler321_to_R
+from spheresim.sources.base import FlightSample, euler321_to_R
 
 TWO_PI = 2 * math.pi
 
@@ -254,7 +254,7 @@ def test_limits_may_only_be_lowered(machine):
 # the sample gate
 # --------------------------------------------------------------------------------------------
 def _sample(t, roll=0.0, pitch=0.0, heading=0.0, **kw):
-    R = _euler321_to_R(roll, pitch, heading)
+    R = euler321_to_R(roll, pitch, heading)
     return FlightSample(t_s=t, R_nb=R, euler_rad=np.array([roll, pitch, heading]),
                         omega_body_rad_s=np.zeros(3), **kw)
 

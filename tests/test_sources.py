@@ -121,7 +121,7 @@ angles = st.tuples(
 def test_euler_to_R_matches_scipy(a):
     roll, pitch, heading = a
     np.testing.assert_allclose(
-        sbase._euler321_to_R(roll, pitch, heading), scipy_R(roll, pitch, heading), atol=1e-12
+        sbase.euler321_to_R(roll, pitch, heading), scipy_R(roll, pitch, heading), atol=1e-12
     )
 
 
@@ -129,21 +129,21 @@ def test_euler_to_R_matches_scipy(a):
 @given(angles)
 def test_R_to_euler_round_trip(a):
     R = scipy_R(*a)
-    e = sbase._R_to_euler321(R)
+    e = sbase.R_to_euler321(R)
     assert (
         -math.pi <= e[0] <= math.pi
         and -math.pi / 2 <= e[1] <= math.pi / 2
         and 0 <= e[2] < 2 * math.pi
     )
-    np.testing.assert_allclose(sbase._euler321_to_R(*e), R, atol=1e-9)
+    np.testing.assert_allclose(sbase.euler321_to_R(*e), R, atol=1e-9)
 
 
 def test_R_to_euler_at_gimbal_lock():
     for pitch in (math.pi / 2, -math.pi / 2):
         R = scipy_R(0.3, pitch, 1.1)
-        e = sbase._R_to_euler321(R)
+        e = sbase.R_to_euler321(R)
         assert e[0] == 0.0
-        np.testing.assert_allclose(sbase._euler321_to_R(*e), R, atol=1e-12)
+        np.testing.assert_allclose(sbase.euler321_to_R(*e), R, atol=1e-12)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -162,7 +162,7 @@ def flight_of_log(log: LogData, *, machine: Machine | None = None
     from ..model.machine import load_machine
     from ..model.plant import Plant
     from ..pipeline.flight_result import FlyResult
-    from ..sources.base import FlightTrace, _euler321_to_R
+    from ..sources.base import FlightTrace, euler321_to_R
     from ..sources.csv_source import body_rates_from_orientation
 
     start = next((e for e in log.events if e.get("kind") == "run_start"), {})
@@ -180,7 +180,7 @@ def flight_of_log(log: LogData, *, machine: Machine | None = None
 
     t = log.t[new]
     eul = np.radians(cols("source_roll_deg", "source_pitch_deg", "source_heading_deg"))
-    R_nb = _euler321_to_R(eul[:, 0], eul[:, 1], eul[:, 2])
+    R_nb = euler321_to_R(eul[:, 0], eul[:, 1], eul[:, 2])
     w = cols("source_p_rad_s", "source_q_rad_s", "source_r_rad_s")
     note = f"{len(new)} source samples while engaged"
     if not np.all(np.isfinite(w)):

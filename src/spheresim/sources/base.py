@@ -8,7 +8,7 @@ Conventions (see ``DESIGN.md``): aircraft body axes x forward, y right wing, z d
 north-east-down (NED); Euler angles 3-2-1 (heading, then pitch, then roll) as JSBSim reports
 them; SI units and radians throughout.
 
-The Euler 3-2-1 helpers at the end of this module (``_euler321_to_R``, ``_R_to_euler321``) are
+The Euler 3-2-1 helpers at the end of this module (``euler321_to_R``, ``R_to_euler321``) are
 vectorised over leading axes and are used by the sources; the exponential and logarithm of
 rotations are :mod:`spheresim.rotations`'.
 """
@@ -25,7 +25,8 @@ import numpy as np
 
 from spheresim.errors import InputError
 
-__all__ = ["FlightSample", "FlightSource", "FlightTrace", "collect"]
+__all__ = ["FlightSample", "FlightSource", "FlightTrace", "R_to_euler321", "collect",
+           "euler321_to_R"]
 
 #: Largest accepted deviation of ``R_nb`` from a proper rotation (``|R^T R - I|``, ``det - 1``).
 _ORTHO_TOL = 1e-6
@@ -99,7 +100,7 @@ def _check_rotations(name: str, R: np.ndarray) -> None:
 
 def _check_euler_matches(R: np.ndarray, euler: np.ndarray) -> None:
     """Raise InputError if ``euler`` (roll, pitch, heading) does not describe ``R``."""
-    R_e = _euler321_to_R(euler[..., 0], euler[..., 1], euler[..., 2])
+    R_e = euler321_to_R(euler[..., 0], euler[..., 1], euler[..., 2])
     err = np.abs(R_e - R).reshape(*R.shape[:-2], 9).max(axis=-1)
     if np.any(err > _EULER_TOL):
         i = int(np.argmax(np.atleast_1d(err)))
@@ -427,9 +428,9 @@ def collect(source: Iterable[FlightSample], *, progress: bool = False) -> Flight
 
 
 # ---------------------------------------------------------------------------------------------
-# private rotation helpers (vectorised over leading axes)
+# Euler 3-2-1 conversions (vectorised over leading axes)
 # ---------------------------------------------------------------------------------------------
-def _euler321_to_R(roll: Any, pitch: Any, heading: Any) -> np.ndarray:
+def euler321_to_R(roll: Any, pitch: Any, heading: Any) -> np.ndarray:
     """Body-to-NED rotation ``Rz(heading) @ Ry(pitch) @ Rx(roll)`` from Euler 3-2-1 angles (rad).
 
     Accepts scalars or arrays of equal shape ``S``; returns shape ``S + (3, 3)``.
@@ -453,7 +454,7 @@ def _euler321_to_R(roll: Any, pitch: Any, heading: Any) -> np.ndarray:
     return R
 
 
-def _R_to_euler321(R: np.ndarray) -> np.ndarray:
+def R_to_euler321(R: np.ndarray) -> np.ndarray:
     """Euler 3-2-1 angles ``(roll, pitch, heading)`` (rad) of body-to-NED rotations ``R``.
 
     Ranges: roll in (-pi, pi], pitch in [-pi/2, pi/2], heading in [0, 2 pi) (JSBSim's

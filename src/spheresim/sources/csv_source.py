@@ -35,7 +35,7 @@ import numpy as np
 
 from spheresim.errors import InputError
 from spheresim.rotations import log_so3
-from spheresim.sources.base import FlightSample, FlightTrace, _euler321_to_R
+from spheresim.sources.base import FlightSample, FlightTrace, euler321_to_R
 
 __all__ = ["CSVSource", "body_rates_from_orientation"]
 
@@ -232,7 +232,7 @@ class CSVSource:
         euler = np.radians(
             np.stack([col["roll_deg"], col["pitch_deg"], col["heading_deg"]], axis=1)
         )
-        R = _euler321_to_R(euler[:, 0], euler[:, 1], euler[:, 2])
+        R = euler321_to_R(euler[:, 0], euler[:, 1], euler[:, 2])
         if all(c in seen for c in _RATES):
             omega = np.stack([col[c] for c in _RATES], axis=1)
             derived = False

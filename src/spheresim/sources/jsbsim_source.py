@@ -107,7 +107,7 @@ import numpy as np
 
 from spheresim.errors import InputError, SourceError
 from spheresim.rotations import exp_so3, log_so3
-from spheresim.sources.base import FlightSample, _euler321_to_R, _R_to_euler321
+from spheresim.sources.base import FlightSample, R_to_euler321, euler321_to_R
 
 __all__ = ["JSBSimSource", "list_aircraft", "list_maneuvers", "maneuver_description"]
 
@@ -396,7 +396,7 @@ def _read_state(fdm: Any, t: float) -> _State:
             f"JSBSim returned a non-finite state at t = {t:.3f} s (the simulation diverged)"
         )
     return _State(
-        t=t, euler=euler, R=_euler321_to_R(phi, th, psi), omega=omega, sf=sf, extras=extras
+        t=t, euler=euler, R=euler321_to_R(phi, th, psi), omega=omega, sf=sf, extras=extras
     )
 
 
@@ -904,7 +904,7 @@ def _interp(a: _State, b: _State, w: float, t: float, *, phase: int) -> FlightSa
     # re-orthonormalise (guards against round-off) and report angles consistent with R
     u, _, vt = np.linalg.svd(R)
     R = u @ vt
-    euler = _R_to_euler321(R)
+    euler = R_to_euler321(R)
     return FlightSample(
         t_s=t,
         R_nb=R,

@@ -90,7 +90,7 @@ from typing import Unpack
 import numpy as np
 
 from spheresim.errors import InputError
-from spheresim.sources.base import FlightSample, _euler321_to_R
+from spheresim.sources.base import FlightSample, euler321_to_R
 from spheresim.sources.live.base import (
     DEFAULT_EVENT_LOG_SIZE,
     DEFAULT_MAX_DATAGRAMS_PER_POLL,
@@ -363,7 +363,7 @@ class FGNativeSource(LiveSource):
         # timestamp="packet" requires time_resolution_s (checked in __init__): packet_t is set.
         sample = FlightSample(
             t_s=packet_t if self.timestamp == "packet" and packet_t is not None else now_s,
-            R_nb=_euler321_to_R(phi, theta, psi),
+            R_nb=euler321_to_R(phi, theta, psi),
             euler_rad=np.array((phi, theta, psi)),
             omega_body_rad_s=np.array(omega),
             specific_force_body_m_s2=np.array(force),

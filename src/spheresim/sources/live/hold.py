@@ -35,7 +35,7 @@ import numpy as np
 
 from spheresim.errors import InputError
 from spheresim.rotations import exp_so3
-from spheresim.sources.base import FlightSample, _R_to_euler321
+from spheresim.sources.base import FlightSample, R_to_euler321
 
 __all__ = [
     "DEFAULT_MAX_EXTRAPOLATION_S",
@@ -148,7 +148,7 @@ class HoldOrExtrapolate:
         return FlightSample(
             t_s=s.t_s + dt,
             R_nb=R,
-            euler_rad=_R_to_euler321(R),
+            euler_rad=R_to_euler321(R),
             omega_body_rad_s=s.omega_body_rad_s,
             specific_force_body_m_s2=s.specific_force_body_m_s2,
             extras=s.extras,

@@ -70,7 +70,7 @@ from typing import Unpack
 import numpy as np
 
 from spheresim.errors import InputError, SourceError
-from spheresim.sources.base import FlightSample, _euler321_to_R
+from spheresim.sources.base import FlightSample, euler321_to_R
 from spheresim.sources.live.base import (
     DEFAULT_EVENT_LOG_SIZE,
     DEFAULT_MAX_DATAGRAMS_PER_POLL,
@@ -403,7 +403,7 @@ class XPlaneSource(LiveSource):
         require_finite(extras)
         sample = FlightSample(
             t_s=key if (self.timestamp == "packet" and key is not None) else now_s,
-            R_nb=_euler321_to_R(*euler),
+            R_nb=euler321_to_R(*euler),
             euler_rad=np.array(euler),
             omega_body_rad_s=np.array(omega),
             specific_force_body_m_s2=np.array(force),
