@@ -340,9 +340,10 @@ def _plot(results: dict, measured: dict, path: Path) -> None:
     for ax, (name, b) in zip(axes.ravel(), results.items()):
         r = [p.rotation_ratio for p in b.points]
         s = [p.sf_direction_ratio for p in b.points]
-        ax.fill([0, GOAL_CHANNEL, GOAL_CHANNEL, 2 * GOAL_MEAN - GOAL_CHANNEL, 0],
-                [2 * GOAL_MEAN - GOAL_CHANNEL, 2 * GOAL_MEAN - GOAL_CHANNEL, GOAL_CHANNEL,
-                 GOAL_CHANNEL, GOAL_CHANNEL], color="tab:green", alpha=0.2, label="goals")
+        # r <= 0.9, s <= 0.9 and r + s <= 1.2
+        c, m2 = GOAL_CHANNEL, 2 * GOAL_MEAN
+        ax.fill([0, c, c, m2 - c, 0], [0, 0, m2 - c, c, c], color="tab:green", alpha=0.2,
+                label="goals")
         ax.plot(r, s, "o-", ms=3, label="best any cueing (linearised)")
         if name in measured:
             ax.plot(*measured[name], "r*", ms=10, label="perceptual (cue target)")
@@ -356,7 +357,12 @@ def _plot(results: dict, measured: dict, path: Path) -> None:
         ax.tick_params(labelsize=7)
     for ax in axes.ravel()[n:]:
         ax.axis("off")
-    axes[0, 0].legend(fontsize=6, loc="upper right")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    spare = axes.ravel()[n] if n < axes.size else None
+    if spare is not None:  # in the empty panel, where it hides no curve
+        spare.legend(handles, labels, fontsize=8, loc="center")
+    else:
+        axes[0, 0].legend(fontsize=6, loc="upper right")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
