@@ -53,7 +53,8 @@ from ..control.shaping import AxisLimits
 from ..cueing import CUEING_MODES
 from ..model.inverse_kinematics import rotation_defects
 from ..pipeline.front import FrontEnd
-from .rtcore import all_finite, euler_defect, segment_point
+from . import rtcore
+from .rtcore import all_finite, euler_defect
 
 if TYPE_CHECKING:  # front_worker imports this module
     from .front_worker import FrontWorker
@@ -77,9 +78,8 @@ class CheckedSample:
     specific_force_body_m_s2: np.ndarray | None
 
 
-def _segment(dt: float, q0, qd0, qdd) -> tuple[float, np.ndarray]:
-    """A shaped segment as the playback keeps it: ``(dt, [q0, qd0, qdd])`` ((3, 3) array)."""
-    return float(dt), np.array([q0, qd0, qdd], dtype=float)
+#: Segments the playback's queue holds before it grows (a 100-Hz source keeps 1-2 queued).
+_RING = 64
 
 
 class _Reject(Exception):
@@ -275,16 +275,19 @@ class LiveChain:
         self._speed_tc = float(speed_time_constant_s)
         self.epoch = 0
         self.last_sample: CheckedSample | None = None
-        self.last_arrival_s: float | None = None
         self.q_target = np.full(3, np.nan)
-        self.speed = 1.0
-        # Segments (dt, (3, 3) array of start angle, start rate, acceleration), the one played
-        # and the ones queued after it.
-        self._queue: deque = deque()
-        self._cur: tuple[float, np.ndarray] | None = None
+        # The playback (rtcore.playback_advance): its state, the current segment (start angle,
+        # start rate, acceleration) and the queue after it, a ring of preallocated segments
+        # (grown, outside the tick's compiled code, if a burst ever fills it).
+        self._pb = np.zeros(len(rtcore.PLAYBACK_FIELDS))
+        self._pb[rtcore.PB_TPREV] = np.nan
+        self._pb[rtcore.PB_ARRIVAL] = np.nan
+        self._pb[rtcore.PB_SPEED] = 1.0
+        self._cur = np.zeros((3, 3))
+        self._segs = np.zeros((_RING, 3, 3))
+        self._segdt = np.zeros(_RING)
+        self._has_cur = False
         self._ref = np.zeros((3, 3))
-        self._tau = 0.0
-        self._t_prev: float | None = None
         self._dts: deque = deque(maxlen=15)
         self.hold_steps = 0
         #: A :class:`~spheresim.runtime.front_worker.FrontWorker` running the cueing and IK,
@@ -296,7 +299,7 @@ class LiveChain:
     @property
     def has_target(self) -> bool:
         """Whether a live reference exists (a sample was accepted since the last resync)."""
-        return self._cur is not None
+        return self._has_cur
 
     def age(self, t: float) -> float:
         """Time since the last accepted sample arrived (s); inf if none."""
@@ -311,9 +314,48 @@ class LiveChain:
 
     def backlog(self) -> float:
         """Playback time queued ahead of the current point (s)."""
-        if self._cur is None:
+        if not self._has_cur:
             return 0.0
-        return (self._cur[0] - self._tau) + sum(seg[0] for seg in self._queue)
+        pb, K = self._pb, self._segdt.shape[0]
+        head, n = int(pb[rtcore.PB_HEAD]), int(pb[rtcore.PB_COUNT])
+        return (float(pb[rtcore.PB_CURDT]) - float(pb[rtcore.PB_TAU])) + \
+            sum(float(self._segdt[(head + k) % K]) for k in range(n))
+
+    @property
+    def speed(self) -> float:
+        """Current playback speed."""
+        return float(self._pb[rtcore.PB_SPEED])
+
+    @speed.setter
+    def speed(self, value: float) -> None:
+        self._pb[rtcore.PB_SPEED] = value
+
+    @property
+    def last_arrival_s(self) -> float | None:
+        """Loop time of the last accepted sample (None before the first)."""
+        a = float(self._pb[rtcore.PB_ARRIVAL])
+        return None if math.isnan(a) else a
+
+    @last_arrival_s.setter
+    def last_arrival_s(self, value: float | None) -> None:
+        self._pb[rtcore.PB_ARRIVAL] = math.nan if value is None else value
+
+    def _push(self, dt: float, q0, qd0, qdd) -> None:
+        """Queue a segment ``(dt, q0, qd0, qdd)`` after the others."""
+        pb = self._pb
+        K = self._segdt.shape[0]
+        n = int(pb[rtcore.PB_COUNT])
+        if n == K:  # full (a burst): twice the ring, in order from slot 0
+            order = [(int(pb[rtcore.PB_HEAD]) + k) % K for k in range(n)]
+            self._segs = np.concatenate([self._segs[order], np.zeros((K, 3, 3))])
+            self._segdt = np.concatenate([self._segdt[order], np.zeros(K)])
+            pb[rtcore.PB_HEAD] = 0.0
+            K *= 2
+        k = (int(pb[rtcore.PB_HEAD]) + n) % K
+        self._segdt[k] = float(dt)
+        seg = self._segs[k]
+        seg[0], seg[1], seg[2] = q0, qd0, qdd
+        pb[rtcore.PB_COUNT] = n + 1.0
 
     # -- input -----------------------------------------------------------------------------------
     def accept(self, sample: CheckedSample, t: float, anchor_q: np.ndarray, *,
@@ -322,7 +364,7 @@ class LiveChain:
         resynchronised (new epoch) on it, with the inverse kinematics nearest ``anchor_q``."""
         last, arrival = self.last_sample, self.last_arrival_s
         self.last_sample, self.last_arrival_s = sample, t
-        if (new_stream or last is None or arrival is None or self._cur is None
+        if (new_stream or last is None or arrival is None or not self._has_cur
                 or not (0.0 < sample.t_s - last.t_s <= self.max_gap_s)
                 or t - arrival > self.max_gap_s):
             self.resync(anchor_q)
@@ -364,7 +406,7 @@ class LiveChain:
 
     def _queue_segment(self, q_t: np.ndarray, dt: float) -> None:
         backlog = self.backlog()
-        self._queue.append(_segment(*self.front.shape(q_t, dt)))
+        self._push(*self.front.shape(q_t, dt))
         self.q_target = q_t
         self.speed = min(1.1, max(0.9, 1.0 + (backlog - self.margin_s) / self._speed_tc))
 
@@ -375,15 +417,21 @@ class LiveChain:
         anchor = np.asarray(anchor_q, dtype=float)
         q_t = self.front.reset(self.last_sample, q_anchor=anchor).q_target
         self.q_target = q_t
-        self._queue.clear()
+        self._pb[rtcore.PB_COUNT] = 0.0
+        self._pb[rtcore.PB_HEAD] = 0.0
         self._pending.clear()
         if self.worker is not None:  # the same reset there, tagged with the new epoch
             self.worker.reset(self.epoch + 1, self.last_sample, anchor)
         # Pre-roll: hold still for one sample interval plus the margin, so the next sample's
         # segment is queued before the playback needs it.
-        self._cur = _segment(self.nominal_dt + self.margin_s, q_t, np.zeros(3), np.zeros(3))
-        self._tau = 0.0
-        self.speed = 1.0
+        pb = self._pb
+        pb[rtcore.PB_CURDT] = float(self.nominal_dt + self.margin_s)
+        self._cur[0] = q_t
+        self._cur[1:] = 0.0
+        pb[rtcore.PB_TAU] = 0.0
+        pb[rtcore.PB_SPEED] = 1.0
+        pb[rtcore.PB_HAS] = 1.0
+        self._has_cur = True
         self.epoch += 1
 
     # -- output ----------------------------------------------------------------------------------
@@ -396,22 +444,15 @@ class LiveChain:
     def reference_into(self, t: float) -> np.ndarray:
         """:meth:`reference` into the chain's own (3, 3) buffer (rows angle, rate,
         acceleration), valid until the next call: for the tick."""
-        if self._cur is None:
+        if not self._has_cur:
             raise RuntimeError("LiveChain.reference before any sample")
-        dtl = 0.0 if self._t_prev is None else max(0.0, t - self._t_prev)
-        self._t_prev = t
-        r = self.speed
-        self._tau += r * dtl
-        while self._tau >= self._cur[0] - 1e-9:
-            self._tau = max(0.0, self._tau - self._cur[0])
-            if self._queue:
-                self._cur = self._queue.popleft()
-            else:  # starved: hold the last target, braking onto it within the shaping limits
-                self._cur = _segment(*self.front.hold(self.nominal_dt))
-                self.hold_steps += 1
-        segment_point(self._cur[1], self._tau, r, self._ref)
+        while rtcore.playback_advance(self._pb, self._cur, self._segs, self._segdt, t,
+                                      self._ref):
+            # starved: hold the last target, braking onto it within the shaping limits
+            self._push(*self.front.hold(self.nominal_dt))
+            self.hold_steps += 1
         return self._ref
 
     def restart_playback_clock(self, t: float) -> None:
         """Make the next :meth:`reference` call advance from ``t`` (after a pause)."""
-        self._t_prev = t
+        self._pb[rtcore.PB_TPREV] = t

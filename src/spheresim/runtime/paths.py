@@ -79,6 +79,8 @@ from ruckig import (  # compiled, no stubs: Any (see [tool.mypy] in pyproject.to
     Trajectory,
 )
 
+from . import rtcore
+
 __all__ = ["JERK_CAP_RAD_S3", "HomePath", "KinematicLimits", "PlanError", "SoftStart",
            "braking_jerk", "nearest_home", "smoothstep"]
 
@@ -164,18 +166,8 @@ def nearest_home(q: np.ndarray, qd: np.ndarray | None = None, *,
     return home + 0.0  # no negative zeros
 
 
-def smoothstep(tau: float) -> tuple[float, float, float]:
-    """Quintic smoothstep ``s(tau)`` on [0, 1] and its first two derivatives in ``tau``."""
-    if tau <= 0.0:
-        return 0.0, 0.0, 0.0
-    if tau >= 1.0:
-        return 1.0, 0.0, 0.0
-    t2 = tau * tau
-    s = t2 * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
-    ds = t2 * (30.0 + tau * (-60.0 + 30.0 * tau))
-    dds = tau * (60.0 + tau * (-180.0 + 120.0 * tau))
-    return s, ds, dds
-
+#: The quintic smoothstep and its derivatives (compiled; the soft start's law).
+smoothstep = rtcore.smoothstep
 
 
 # Ruckig's result codes that mean "a trajectory was calculated".
@@ -308,6 +300,8 @@ class HomePath:
         if not np.all(np.abs(end - self.home) <= 1e-9 * (1.0 + np.abs(self.home))):
             raise PlanError(f"return home: the plan ends at {end} rad, not at home {self.home}")
         self.duration_s = self.brake_s + self.return_s
+        #: The path packed for the compiled evaluation (:func:`~.rtcore.home_path_point`).
+        self.packed = self._pack()
 
     @staticmethod
     def duration_bound(qd0, qdd0, distance_rad, *, brake: KinematicLimits,
@@ -342,17 +336,41 @@ class HomePath:
 
     def evaluate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Angle (rad), rate (rad/s) and acceleration (rad/s²) at time ``t`` (s); the start
-        state before ``t0``, rest at home after the end."""
-        s = t - self.t0
-        if s <= 0.0:
-            return self.q0.copy(), self.qd0.copy(), self.qdd0.copy()
-        if s < self.brake_s:
-            q, v, a = self._brake.at_time(s)
-        elif s < self.duration_s:
-            q, v, a = self._return.at_time(s - self.brake_s)
-        else:
-            return self.home.copy(), np.zeros(3), np.zeros(3)
-        return np.array(q), np.array(v), np.array(a)
+        state before ``t0``, rest at home after the end (the compiled
+        :func:`~.rtcore.home_path_point` on :attr:`packed`, the law the steady tick flies)."""
+        if self.packed is None:  # a plan the packer does not know (never seen): ruckig's own
+            s = t - self.t0
+            if s <= 0.0:
+                return self.q0.copy(), self.qd0.copy(), self.qdd0.copy()
+            if s < self.brake_s:
+                q, v, a = self._brake.at_time(s)
+            elif s < self.duration_s:
+                q, v, a = self._return.at_time(s - self.brake_s)
+            else:
+                return self.home.copy(), np.zeros(3), np.zeros(3)
+            return np.array(q), np.array(v), np.array(a)
+        out = np.empty((3, 3))
+        rtcore.home_path_point(self.packed, float(t), out)
+        return out[0], out[1], out[2]
+
+    def _pack(self) -> np.ndarray | None:
+        """The path as the compiled law's (3, HP_WIDTH) row (None if ruckig's trajectory has
+        parts :func:`~.rtcore.pack_ruckig` does not know)."""
+        b, r = rtcore.pack_ruckig(self._brake), rtcore.pack_ruckig(self._return)
+        if b is None or r is None:
+            return None
+        hp = np.zeros((3, rtcore.HP_WIDTH))
+        hp[:, rtcore.HP_T0] = self.t0
+        hp[:, rtcore.HP_BRAKE] = self.brake_s
+        hp[:, rtcore.HP_DUR] = self.duration_s
+        hp[:, rtcore.HP_Q0] = self.q0
+        hp[:, rtcore.HP_QD0] = self.qd0
+        hp[:, rtcore.HP_QDD0] = self.qdd0
+        hp[:, rtcore.HP_HOME] = self.home
+        hp[:, rtcore.HP_TR1:rtcore.HP_TR2] = b
+        hp[:, rtcore.HP_TR2:rtcore.HP_WIDTH] = r
+        hp.setflags(write=False)
+        return hp
 
 
 class SoftStart:
@@ -407,10 +425,27 @@ class SoftStart:
         self.duration_s = max(float(min_duration_s), self.brake_s,
                               float(np.max(1.875 * d / np.asarray(rate_budget, float))),
                               float(np.max(np.sqrt(5.7735 * d / np.asarray(accel_budget, float)))))
+        #: The soft start packed for the compiled blend (:func:`~.rtcore.soft_blend`).
+        self.packed = self._pack()
 
     def done(self, t: float) -> bool:
         """Whether the path has ended at ``t`` (s)."""
         return t >= self.t0 + self.duration_s
+
+    def _pack(self) -> np.ndarray | None:
+        sp = np.zeros((3, rtcore.SS_WIDTH))
+        sp[:, rtcore.SS_T0] = self.t0
+        sp[:, rtcore.SS_T] = self.duration_s
+        sp[:, rtcore.SS_BRAKE] = self.brake_s
+        sp[:, rtcore.SS_STOP] = self.stop
+        if self._brake is not None:
+            b = rtcore.pack_ruckig(self._brake)
+            if b is None:
+                return None
+            sp[:, rtcore.SS_HAS_BRAKE] = 1.0
+            sp[:, rtcore.SS_TR:rtcore.SS_WIDTH] = b
+        sp.setflags(write=False)
+        return sp
 
     def _anchor(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         s = t - self.t0
@@ -421,8 +456,16 @@ class SoftStart:
 
     def blend(self, t: float, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The blended reference at ``t`` given the live reference ``(q, qd, qdd)`` then."""
-        T = self.duration_s
+        """The blended reference at ``t`` given the live reference ``(q, qd, qdd)`` then (the
+        compiled :func:`~.rtcore.soft_blend` on :attr:`packed`, the law the steady tick
+        flies)."""
+        if self.packed is not None:
+            live = np.empty((3, 3))
+            live[0], live[1], live[2] = q, qd, qdd
+            out = np.empty((3, 3))
+            rtcore.soft_blend(self.packed, float(t), live, out)
+            return out[0], out[1], out[2]
+        T = self.duration_s  # a braking plan the packer does not know (never seen): ruckig's
         s, ds, dds = smoothstep((t - self.t0) / T)
         ds /= T
         dds /= T * T

@@ -27,11 +27,20 @@ import math
 import numba as nb
 import numpy as np
 
+from ..control.compiled import control_step
 from ..control.shaping import axis_accel
+from ..model.kernel import rk4_inplace
+from .states import MODES
 
-__all__ = ["CHECK_REASONS", "GUARD_FIELDS", "LIMITER_COUNTS", "LIMITER_FIELDS", "TRIP_FIELDS",
-           "all_finite", "at_home", "command_limit", "guard_step", "measured_check", "euler_defect",
-           "segment_point", "take_feedback", "write_row"]
+MODE_HOLD_HOME, MODE_SOFT, MODE_LIVE, MODE_HOLD = (MODES.index("hold-home"),
+                                                   MODES.index("soft-start"),
+                                                   MODES.index("live"), MODES.index("hold"))
+
+__all__ = ["CHECK_REASONS", "GUARD_FIELDS", "LIMITER_COUNTS", "LIMITER_FIELDS", "PLAYBACK_FIELDS",
+           "PROGRAM_FIELDS", "TRAJ_FIELDS", "TRIP_FIELDS", "all_finite", "at_home",
+           "command_limit", "euler_defect", "guard_step", "home_path_point", "measured_check",
+           "pack_ruckig", "playback_advance", "segment_point", "sim_advance", "smoothstep",
+           "soft_blend", "take_feedback", "tick_core", "traj_point", "write_row"]
 
 #: Rows of the reference guard's parameters: rate and acceleration limits, the angle limits
 #: shrunk by the stopping distance, the pass-through tolerances on angle and rate.
@@ -303,3 +312,371 @@ def euler_defect(R: np.ndarray, euler_rad: np.ndarray) -> float:
     for k in range(9):
         e = max(e, abs(m[k] - R[k // 3, k % 3]))
     return e
+
+
+# ---------------------------------------------------------------------------------------------
+# jerk-limited paths (ruckig's plans, evaluated here), the soft start's blend, the playback
+# queue, the simulated drive's step and the whole steady tick
+# ---------------------------------------------------------------------------------------------
+#: Columns of a packed single-section ruckig trajectory (one row per axis, :func:`pack_ruckig`):
+#: the brake pre-trajectory (duration, its two phase times, and the start position, rate,
+#: acceleration and jerk of each of its phases), the cumulative times of the seven phases, the
+#: start position, rate and acceleration of each phase (and of the end, index 7), the jerks,
+#: and the trajectory's duration.
+TRAJ_FIELDS: tuple[tuple[str, int], ...] = (
+    ("brake_duration", 1), ("brake_t", 2), ("brake_p", 2), ("brake_v", 2), ("brake_a", 2),
+    ("brake_j", 2), ("t_sum", 7), ("p", 8), ("v", 8), ("a", 8), ("j", 7), ("duration", 1))
+_TO: dict[str, int] = {}
+_k = 0
+for _name, _n in TRAJ_FIELDS:
+    _TO[_name] = _k
+    _k += _n
+TRAJ_WIDTH = _k
+TR_BD, TR_BT, TR_BP, TR_BV, TR_BA, TR_BJ = (_TO["brake_duration"], _TO["brake_t"],
+                                            _TO["brake_p"], _TO["brake_v"], _TO["brake_a"],
+                                            _TO["brake_j"])
+TR_TS, TR_P, TR_V, TR_A, TR_J, TR_DUR = (_TO["t_sum"], _TO["p"], _TO["v"], _TO["a"], _TO["j"],
+                                         _TO["duration"])
+
+
+def pack_ruckig(trajectory) -> np.ndarray | None:
+    """A ruckig ``Trajectory`` (3 axes, one section) as a (3, :data:`TRAJ_WIDTH`) array for
+    :func:`traj_point`; None if it uses a part this evaluator does not know (more than one
+    section, or an acceleration pre-trajectory), which the tests would show as a mismatch.
+
+    Why evaluated here and not by ruckig's ``at_time``: the plan is ruckig's (time-optimal,
+    jerk-limited, with its result codes); its evaluation is a cubic per phase, which compiled
+    costs well under a microsecond inside the tick against ~10 µs for the binding's call and its
+    Python lists. :func:`traj_point` follows ruckig's ``Trajectory::state_to_integrate_from``
+    and ``integrate`` expression for expression (``tests/test_runtime_fasttick.py`` compares
+    them on random plans)."""
+    profiles = trajectory.profiles
+    if len(profiles) != 1 or len(profiles[0]) != 3:
+        return None
+    out = np.zeros((3, TRAJ_WIDTH))
+    for j, pr in enumerate(profiles[0]):
+        if pr.accel.duration != 0.0:
+            return None
+        r = out[j]
+        b = pr.brake
+        r[TR_BD] = b.duration
+        r[TR_BT:TR_BT + 2] = b.t
+        r[TR_BP:TR_BP + 2] = b.p
+        r[TR_BV:TR_BV + 2] = b.v
+        r[TR_BA:TR_BA + 2] = b.a
+        r[TR_BJ:TR_BJ + 2] = b.j
+        acc = 0.0
+        for k, dt in enumerate(pr.t):  # ruckig's t_sum: the running sum, in order
+            acc = dt if k == 0 else acc + dt
+            r[TR_TS + k] = acc
+        r[TR_P:TR_P + 8] = pr.p
+        r[TR_V:TR_V + 8] = pr.v
+        r[TR_A:TR_A + 8] = pr.a
+        r[TR_J:TR_J + 7] = pr.j
+        r[TR_DUR] = trajectory.duration
+    return out
+
+
+@nb.njit(cache=True, inline="always")
+def _integrate(t, p0, v0, a0, j, out, col):
+    # ruckig's integrate(): p0 + t (v0 + t (a0/2 + t j/6)), v0 + t (a0 + t j/2), a0 + t j
+    out[0, col] = p0 + t * (v0 + t * (a0 / 2 + t * j / 6))
+    out[1, col] = v0 + t * (a0 + t * j / 2)
+    out[2, col] = a0 + t * j
+
+
+@nb.njit(cache=True)
+def traj_point(tr: np.ndarray, time: float, out: np.ndarray) -> None:
+    """Position, rate, acceleration of the packed trajectory ``tr`` (:func:`pack_ruckig`) at
+    ``time`` (s from its start) into ``out`` (3, 3) (rows: angle, rate, acceleration)."""
+    for d in range(3):
+        r = tr[d]
+        if time >= r[TR_DUR]:  # after the end: keep the end state, constant acceleration
+            td = time - (r[TR_BD] + r[TR_TS + 6])
+            _integrate(td, r[TR_P + 7], r[TR_V + 7], r[TR_A + 7], 0.0, out, d)
+            continue
+        td = time
+        if r[TR_BD] > 0.0:
+            if td < r[TR_BD]:
+                k = 0 if td < r[TR_BT] else 1
+                if k > 0:
+                    td -= r[TR_BT]
+                _integrate(td, r[TR_BP + k], r[TR_BV + k], r[TR_BA + k], r[TR_BJ + k], out, d)
+                continue
+            td -= r[TR_BD]
+        if td >= r[TR_TS + 6]:
+            _integrate(td - r[TR_TS + 6], r[TR_P + 7], r[TR_V + 7], r[TR_A + 7], 0.0, out, d)
+            continue
+        k = 0  # upper_bound: the first phase whose cumulative time exceeds td
+        while k < 7 and r[TR_TS + k] <= td:
+            k += 1
+        if k > 0:
+            td -= r[TR_TS + k - 1]
+        _integrate(td, r[TR_P + k], r[TR_V + k], r[TR_A + k], r[TR_J + k], out, d)
+
+
+#: Columns of a packed :class:`~.paths.HomePath` (one row per axis, :func:`home_path_point`):
+#: start time, braking and whole duration (s, the same on every row), the start angle, rate
+#: and acceleration, home, then the braking and the return trajectories (:func:`pack_ruckig`).
+HP_T0, HP_BRAKE, HP_DUR, HP_Q0, HP_QD0, HP_QDD0, HP_HOME = 0, 1, 2, 3, 4, 5, 6
+HP_TR1 = 8
+HP_TR2 = HP_TR1 + TRAJ_WIDTH
+HP_WIDTH = HP_TR2 + TRAJ_WIDTH
+
+
+@nb.njit(cache=True)
+def home_path_point(hp: np.ndarray, t: float, out: np.ndarray) -> None:
+    """The packed homing/parking path ``hp`` (3, :data:`HP_WIDTH`) at loop time ``t`` (s) into
+    ``out`` (3, 3): the start state before its start, brake then return, rest at home after
+    (the law of :meth:`~.paths.HomePath.evaluate`)."""
+    s = t - hp[0, HP_T0]
+    if s <= 0.0:
+        for j in range(3):
+            out[0, j], out[1, j], out[2, j] = hp[j, HP_Q0], hp[j, HP_QD0], hp[j, HP_QDD0]
+    elif s < hp[0, HP_BRAKE]:
+        traj_point(hp[:, HP_TR1:HP_TR2], s, out)
+    elif s < hp[0, HP_DUR]:
+        traj_point(hp[:, HP_TR2:HP_WIDTH], s - hp[0, HP_BRAKE], out)
+    else:
+        for j in range(3):
+            out[0, j], out[1, j], out[2, j] = hp[j, HP_HOME], 0.0, 0.0
+
+
+@nb.njit(cache=True)
+def smoothstep(tau: float) -> tuple[float, float, float]:
+    """Quintic smoothstep ``s(tau)`` on [0, 1] and its first two derivatives in ``tau``."""
+    if tau <= 0.0:
+        return 0.0, 0.0, 0.0
+    if tau >= 1.0:
+        return 1.0, 0.0, 0.0
+    t2 = tau * tau
+    s = t2 * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
+    ds = t2 * (30.0 + tau * (-60.0 + 30.0 * tau))
+    dds = tau * (60.0 + tau * (-180.0 + 120.0 * tau))
+    return s, ds, dds
+
+
+#: Columns of a packed :class:`~.paths.SoftStart` (one row per axis): start time, ramp time,
+#: braking time (s, the same on every row), whether the anchor brakes (1.0) or rests (0.0),
+#: the anchor's stop point (rad), then its braking trajectory (:func:`pack_ruckig`).
+SS_T0, SS_T, SS_BRAKE, SS_HAS_BRAKE, SS_STOP = 0, 1, 2, 3, 4
+SS_TR = 8
+SS_WIDTH = SS_TR + TRAJ_WIDTH
+
+
+@nb.njit(cache=True)
+def soft_blend(sp: np.ndarray, t: float, live: np.ndarray, out: np.ndarray) -> None:
+    """The soft start ``sp`` (3, :data:`SS_WIDTH`) at loop time ``t``: the blend
+    ``r = A + s (L - A)`` (rate and acceleration by the product rule) of the anchor ``A`` with
+    the live reference ``live`` (3, 3), into ``out`` (3, 3) (the law of
+    :meth:`~.paths.SoftStart.blend`). ``out`` may not be ``live``."""
+    T = sp[0, SS_T]
+    s, ds, dds = smoothstep((t - sp[0, SS_T0]) / T)
+    ds /= T
+    dds /= T * T
+    e = t - sp[0, SS_T0]
+    if sp[0, SS_HAS_BRAKE] != 0.0 and e < sp[0, SS_BRAKE]:
+        traj_point(sp[:, SS_TR:SS_WIDTH], max(e, 0.0), out)  # the anchor, overwritten below
+        braking = True
+    else:
+        braking = False
+    for j in range(3):
+        if braking:
+            A, Ad, Add = out[0, j], out[1, j], out[2, j]
+        else:
+            A, Ad, Add = sp[j, SS_STOP], 0.0, 0.0
+        d = live[0, j] - A
+        dv = live[1, j] - Ad
+        out[0, j] = A + s * d
+        out[1, j] = Ad + ds * d + s * dv
+        out[2, j] = Add + dds * d + 2.0 * ds * dv + s * (live[2, j] - Add)
+
+
+#: Fields of the playback's state (:func:`playback_advance`): the time played into the
+#: current segment (s), the loop time of the last call (NaN: none yet), the playback speed, the
+#: current segment's length (s), whether a current segment exists (1.0), the queue's first slot
+#: and length, and the loop time of the last accepted sample (NaN: none).
+PLAYBACK_FIELDS: tuple[str, ...] = ("tau", "t_prev", "speed", "cur_dt", "has_cur", "head",
+                                    "count", "arrival")
+_PB = {n: k for k, n in enumerate(PLAYBACK_FIELDS)}
+PB_TAU, PB_TPREV, PB_SPEED, PB_CURDT = _PB["tau"], _PB["t_prev"], _PB["speed"], _PB["cur_dt"]
+PB_HAS, PB_HEAD, PB_COUNT, PB_ARRIVAL = _PB["has_cur"], _PB["head"], _PB["count"], \
+    _PB["arrival"]
+
+
+@nb.njit(cache=True)
+def playback_advance(pb: np.ndarray, cur: np.ndarray, segs: np.ndarray, segdt: np.ndarray,
+                     t: float, out: np.ndarray) -> int:
+    """Advance the playback to loop time ``t`` and write its point into ``out`` (3, 3).
+
+    ``pb`` the state (:data:`PLAYBACK_FIELDS`), ``cur`` (3, 3) the current segment, ``segs``
+    (K, 3, 3) and ``segdt`` (K,) the queue (a ring: ``count`` segments from slot ``head``).
+    Segments that have been played through are replaced by the next queued one.
+
+    Returns
+    -------
+    int
+        0: done. 1: the queue ran dry with the current segment played through (nothing written
+        to ``out``): the caller queues a hold segment and calls again with the same ``t``
+        (which then advances no time: the call is idempotent in ``t``).
+    """
+    tp = pb[PB_TPREV]
+    dtl = 0.0 if math.isnan(tp) else max(0.0, t - tp)
+    pb[PB_TPREV] = t
+    r = pb[PB_SPEED]
+    pb[PB_TAU] += r * dtl
+    K = segdt.shape[0]
+    while pb[PB_TAU] >= pb[PB_CURDT] - 1e-9:
+        if pb[PB_COUNT] <= 0.0:
+            return 1
+        pb[PB_TAU] = max(0.0, pb[PB_TAU] - pb[PB_CURDT])
+        k = int(pb[PB_HEAD])
+        pb[PB_CURDT] = segdt[k]
+        for a in range(3):
+            for b in range(3):
+                cur[a, b] = segs[k, a, b]
+        pb[PB_HEAD] = float((k + 1) % K)
+        pb[PB_COUNT] -= 1.0
+    segment_point(cur, pb[PB_TAU], r, out)
+    return 0
+
+
+@nb.njit(cache=True)
+def sim_advance(x: np.ndarray, v: np.ndarray, p: np.ndarray, dt: float, max_step: float,
+                work: np.ndarray) -> None:
+    """The simulated drive's plant over ``dt`` (s) under the held command ``v`` (3,), in place
+    on ``x`` (9,): ``n = ceil(dt / max_step)`` equal RK4 steps (the compiled plant's
+    :func:`~spheresim.model.kernel.rk4_inplace`, parameters ``p``; ``work`` (5, 9))."""
+    n = max(1, int(math.ceil(dt / max_step - 1e-9)))
+    rk4_inplace(x, v, p, dt / n, n, work[0], work[1], work[2], work[3], work[4])
+
+
+#: The steady tick's reference programs (:func:`tick_core`): none (the Python supervisor
+#: ticks), a homing/parking path, holding home in ``ready`` or in ``parked``, engaged.
+K_NONE, K_PATH, K_READY, K_PARKED, K_ENGAGED = 0, 1, 2, 3, 4
+#: Fields of the steady tick's program (:func:`tick_core`), set by the supervisor: the program
+#: kind, the mode code it flies (``states.MODES``; for a path), the tick period (s), the
+#: watchdog and park-after times (s), the settle timeout (s), the tracking-error limit (rad),
+#: the at-home tolerances (rad, rad/s), the time the state began (s), whether the watchdog
+#: holds (1.0), whether a soft start runs (1.0).
+PROGRAM_FIELDS: tuple[str, ...] = ("kind", "mode", "h", "watchdog_s", "park_after_s",
+                                   "settle_s", "track_rad", "home_tol_rad", "home_tol_rad_s",
+                                   "since", "holding", "soft")
+_PR = {n: k for k, n in enumerate(PROGRAM_FIELDS)}
+PR_KIND, PR_MODE, PR_H, PR_WD, PR_PARK = (_PR["kind"], _PR["mode"], _PR["h"], _PR["watchdog_s"],
+                                          _PR["park_after_s"])
+PR_SETTLE, PR_TRACK, PR_HTOL, PR_HRTOL = (_PR["settle_s"], _PR["track_rad"],
+                                          _PR["home_tol_rad"], _PR["home_tol_rad_s"])
+PR_SINCE, PR_HOLDING, PR_SOFT = _PR["since"], _PR["holding"], _PR["soft"]
+#: What :func:`tick_core` returns below zero: the Python tick must do this tick (nothing of
+#: the tick's state was changed, but for the playback, whose advance is idempotent in ``t``),
+#: or, for ``TICK_BAD_COMMAND``, finish it from the controller's failure on (the guard and the
+#: controller have stepped; the command is not finite).
+TICK_PYTHON, TICK_BAD_COMMAND = -1, -2
+
+
+@nb.njit(cache=True)
+def tick_core(prog: np.ndarray, home: np.ndarray, hp: np.ndarray, sp: np.ndarray,
+              trip: np.ndarray, fbx: np.ndarray, x: np.ndarray, gp: np.ndarray,
+              gs: np.ndarray, req: np.ndarray, gout: np.ndarray, pb: np.ndarray,
+              cur: np.ndarray, segs: np.ndarray, segdt: np.ndarray, live: np.ndarray,
+              crow: np.ndarray, cstate: np.ndarray, vraw: np.ndarray, cp: np.ndarray,
+              counts: np.ndarray, v: np.ndarray, t: float) -> int:
+    """One steady tick of the supervisor, the reference, the controller and the limiter.
+
+    It does what the Python tick (:meth:`~.supervisor.Supervisor.step`, the chain's playback,
+    the controller, :meth:`~.supervisor.Supervisor.limit_command`) does in a state the program
+    ``prog`` (:data:`PROGRAM_FIELDS`) describes, with the same compiled laws on the same
+    buffers, and hands the tick back (returns :data:`TICK_PYTHON`) wherever the supervisor
+    would do anything else: feedback not finite, any measured check failing, a path's end,
+    a live reference in ``ready``, the watchdog's hold or park, the end of a soft start, a
+    playback queue run dry. The caller checks for e-stops, commands and samples before, and
+    for an e-stop again before the command goes to the drive.
+
+    Parameters
+    ----------
+    prog : (len(PROGRAM_FIELDS),) array
+    home : (3,) array
+        Home (rad) of the held program.
+    hp, sp : (3, HP_WIDTH), (3, SS_WIDTH) arrays
+        The packed path (:func:`home_path_point`) and soft start (:func:`soft_blend`).
+    trip : (4, 3) array
+        The measured checks' thresholds (:func:`measured_check`).
+    fbx : (9,) array
+        This tick's drive feedback (angles, rates, currents), taken into ``x`` (9,) if finite.
+    gp, gs, req, gout
+        The reference guard (:func:`guard_step`): parameters, state, request and output.
+    pb, cur, segs, segdt, live
+        The live chain's playback (:func:`playback_advance`); ``live`` gets its point.
+    crow, cstate, vraw
+        The controller's row and state (:func:`~spheresim.control.compiled.control_step`) and
+        its command.
+    cp, counts, v
+        The command limiter (:func:`command_limit`) and the command to send.
+    t : float
+        Loop time (s).
+
+    Returns
+    -------
+    int
+        The mode code flown (``states.MODES``, >= 0), or :data:`TICK_PYTHON` /
+        :data:`TICK_BAD_COMMAND`.
+    """
+    kind = int(prog[PR_KIND])
+    if kind == K_NONE:
+        return TICK_PYTHON
+    for j in range(9):
+        if not math.isfinite(fbx[j]):
+            return TICK_PYTHON
+    for j in range(9):
+        x[j] = fbx[j]
+    if measured_check(trip, x, gs[0], prog[PR_TRACK], True) != 0:
+        return TICK_PYTHON
+    has = pb[PB_HAS] != 0.0
+    arr = pb[PB_ARRIVAL]
+    age = math.inf if math.isnan(arr) else t - arr
+    wd, park = prog[PR_WD], prog[PR_PARK]
+    if kind == K_PATH:
+        t_end = hp[0, HP_T0] + hp[0, HP_DUR]
+        if t >= t_end and at_home(x, home, prog[PR_HTOL], prog[PR_HRTOL]):
+            return TICK_PYTHON
+        if t > t_end + prog[PR_SETTLE]:
+            return TICK_PYTHON
+    elif kind == K_READY:
+        if has and age <= wd:
+            return TICK_PYTHON
+        if t - prog[PR_SINCE] > wd + park and age > wd + park:
+            return TICK_PYTHON
+    elif kind == K_ENGAGED:
+        if not has or age > wd + park or (age > wd) != (prog[PR_HOLDING] != 0.0):
+            return TICK_PYTHON
+        if prog[PR_SOFT] != 0.0 and t >= sp[0, SS_T0] + sp[0, SS_T]:
+            return TICK_PYTHON
+    elif kind != K_PARKED:
+        return TICK_PYTHON
+    if has:  # the Python tick plays the chain back whenever it has a target, in every state
+        if playback_advance(pb, cur, segs, segdt, t, live) != 0:
+            return TICK_PYTHON
+    if kind == K_PATH:
+        home_path_point(hp, t, req)
+        mode = int(prog[PR_MODE])
+    elif kind == K_ENGAGED:
+        if prog[PR_SOFT] != 0.0:
+            soft_blend(sp, t, live, req)
+            mode = MODE_SOFT
+        else:
+            for a in range(3):
+                for j in range(3):
+                    req[a, j] = live[a, j]
+            mode = MODE_HOLD if prog[PR_HOLDING] != 0.0 else MODE_LIVE
+    else:
+        for j in range(3):
+            req[0, j], req[1, j], req[2, j] = home[j], 0.0, 0.0
+        mode = MODE_HOLD_HOME
+    h = prog[PR_H]
+    guard_step(gp, gs, h, req, gout)
+    control_step(crow, x, gout[0], gout[1], gout[2], h, cstate, vraw)
+    if not (math.isfinite(vraw[0]) and math.isfinite(vraw[1]) and math.isfinite(vraw[2])):
+        return TICK_BAD_COMMAND
+    command_limit(cp, vraw, x[0:3], x[3:6], x[6:9], v, counts)
+    return mode
