@@ -298,6 +298,41 @@ class ReferenceShaper:
         self.capability_exceeded = np.abs(self.state[_X_Q:_X_Q + 3] - r) > self.tolerance_rad
         return self.q, self.qd, self.qdd
 
+    def step_segment(self, q_target: np.ndarray, dt: float, seg: np.ndarray) -> None:
+        """:meth:`step`, written as a playback segment into ``seg`` (3, 3): the angle (rad) and
+        rate (rad/s) before the step and the acceleration (rad/s²) over it; no arrays made
+        (:func:`shaper_segment`; the live chain's per-sample call)."""
+        dt = float(dt)
+        if not (math.isfinite(dt) and dt > 0):
+            raise InputError(f"dt = {dt!r}; expected a positive time step (s)")
+        r = np.ascontiguousarray(q_target, dtype=float)
+        if r.shape != (3,):
+            raise InputError(f"q_target: expected 3 finite joint angles (rad), got {q_target!r}")
+        cap = self.capability_exceeded
+        if cap.shape != (3,) or cap.dtype != np.bool_:
+            cap = self.capability_exceeded = np.zeros(3, dtype=bool)
+        if not shaper_segment(self.row, self.state, r, dt, self.tolerance_rad, seg, cap):
+            raise InputError(f"q_target: expected 3 finite joint angles (rad), got {q_target!r}")
+
+
+@nb.njit(cache=True)
+def shaper_segment(s, st, tgt, dt, tol, seg, cap) -> bool:
+    """:func:`shaper_step` (row ``s``, state ``st`` at offset 0) as a playback segment: ``seg``
+    (3, 3) gets the angle and rate before the step (rad, rad/s) and its acceleration (rad/s²),
+    ``cap`` (3,) bool whether the end of the step departs from ``tgt`` (rad) by more than
+    ``tol`` (rad). Returns False, changing nothing, if ``tgt`` is not finite."""
+    for j in range(3):
+        if not math.isfinite(tgt[j]):
+            return False
+    for j in range(3):
+        seg[0, j] = st[_X_Q + j]
+        seg[1, j] = st[_X_QD + j]
+    shaper_step(s, 0, tgt, dt, st, 0)
+    for j in range(3):
+        seg[2, j] = st[_X_QDD + j]
+        cap[j] = abs(st[_X_Q + j] - tgt[j]) > tol
+    return True
+
 
 @nb.njit(cache=True)
 def axis_accel(e: float, w: float, v: float, amax: float, vmax: float, h: float) -> float:

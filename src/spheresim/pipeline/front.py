@@ -28,6 +28,7 @@ from ..control.shaping import (
     N_SHAPER_STATE,
     AxisLimits,
     ReferenceShaper,
+    shaper_segment,
     shaper_step,
 )
 from ..cueing import CueTarget, make_cueing
@@ -109,6 +110,8 @@ class FrontEnd:
         cache, on the first call), so that a real-time loop does not pay for it in a tick."""
         joint_angles(np.eye(3), np.zeros(3))
         shaper_step(np.ones(N_SHAPER), 0, np.zeros(3), 1e-3, np.zeros(N_SHAPER_STATE), 0)
+        shaper_segment(np.ones(N_SHAPER), np.zeros(N_SHAPER_STATE), np.zeros(3), 1e-3, 1e-3,
+                       np.zeros((3, 3)), np.zeros(3, dtype=bool))
 
     def reset(self, sample: Any, *, q_anchor: np.ndarray | None = None) -> FrontStep:
         """Start on ``sample`` at rest: the cueing restarts, the joint angles are the solution
@@ -143,6 +146,12 @@ class FrontEnd:
         self.shaper.step(np.asarray(q_target, dtype=float), dt_s)
         self.q_target = np.asarray(q_target, dtype=float)
         return dt_s, q0, qd0, self.shaper.qdd
+
+    def shape_into(self, q_target: np.ndarray, dt_s: float, seg: np.ndarray) -> None:
+        """:meth:`shape` written into ``seg`` (3, 3): ``q0``, ``qd0``, ``qdd`` of the segment
+        (no arrays made; the live chain's per-sample call)."""
+        self.shaper.step_segment(q_target, dt_s, seg)
+        self.q_target = np.asarray(q_target, dtype=float)
 
     def hold(self, dt_s: float) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
         """A segment of ``dt_s`` (s) towards the last target, held (no new sample: the

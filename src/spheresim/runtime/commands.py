@@ -55,6 +55,7 @@ import collections
 import json
 import os
 import secrets
+import select
 import socket
 import subprocess
 import sys
@@ -181,6 +182,11 @@ class CommandPort:
         self.sock.setblocking(False)
         self._out = self._reader_out.fileno()
         os.set_blocking(self._out, False)
+        # Readiness of the reader's pipe (data or its end), asked every tick without blocking:
+        # a poll(2) with a zero timeout costs a quarter of a read that fails with EAGAIN (its
+        # exception included; measured), and sees an ESTOP line as soon as the read would.
+        self._ready = select.poll()
+        self._ready.register(self._out, select.POLLIN | select.POLLHUP | select.POLLERR)
         self._partial = b""
         self._eof = False
         self.log: collections.deque[tuple[str | None, str, str]] = collections.deque(
@@ -208,7 +214,7 @@ class CommandPort:
             Once, if the reader process ended before :meth:`close` (the loop latches a fault
             and parks: a safety input is gone).
         """
-        if self._eof:
+        if self._eof or not self._ready.poll(0):
             return 0
         try:
             data = os.read(self._out, _READ_PER_TICK)

@@ -94,6 +94,7 @@ import numpy as np
 from ..errors import InputError, SpheresimError
 from ..model.kernel import FastPlant
 from ..model.machine import Machine
+from . import rtcore
 
 __all__ = [
     "COMMAND_FORMAT", "COMMAND_MAGIC", "COMMAND_SIZE", "FEEDBACK_FORMAT", "FEEDBACK_MAGIC",
@@ -238,7 +239,10 @@ class SimDrive(Drive):
 
         self._brake_limits = SafetyLimits.from_machine(machine)
         self._brake_limiters: dict = {}
+        self._work = np.zeros((5, 9))  # the compiled RK4's work arrays
         self.plant.step(self.x, self._v, 1e-4, 1)  # compile / warm up
+        rtcore.sim_advance(self.x.copy(), self._v, self.plant.params, 1e-4, self.max_step_s,
+                           self._work)
 
     def tick(self, t_s: float) -> None:
         """The loop's time has advanced to ``t_s`` (s)."""
@@ -248,16 +252,17 @@ class SimDrive(Drive):
         dt = float(t_s) - self._t
         if dt <= 0:
             return
-        n = max(1, int(math.ceil(dt / self.max_step_s - 1e-9)))
-        h = dt / n
-        if not self._braking:
-            self.x = self.plant.step(self.x, self._v, h, n)
+        if not self._braking:  # compiled, in place (the state array stays the same object)
+            rtcore.sim_advance(self.x, self._v, self.plant.params, dt, self.max_step_s,
+                               self._work)
         else:
+            n = max(1, int(math.ceil(dt / self.max_step_s - 1e-9)))
+            h = dt / n
             lim = self._brake_limiter(h)
             for _ in range(n):
                 x = self.x
                 self._v = lim.limit((0.0, 0.0, 0.0), x[0:3], x[3:6], x[6:9])
-                self.x = self.plant.step(x, self._v, h, 1)
+                x[:] = self.plant.step(x, self._v, h, 1)
         self._t = float(t_s)
 
     def _brake_limiter(self, h: float):
@@ -271,8 +276,11 @@ class SimDrive(Drive):
 
     def write(self, v_cmd) -> None:
         """Send three motor voltages (V, outer, middle, inner)."""
-        v = np.array(v_cmd, dtype=float).reshape(3)  # our own copy
-        if not (math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])):
+        if type(v_cmd) is np.ndarray and v_cmd.shape == (3,) and v_cmd.dtype == np.float64:
+            v = v_cmd.copy()  # our own copy (the loop's case: np.array + reshape cost 3x more)
+        else:
+            v = np.array(v_cmd, dtype=float).reshape(3)
+        if not rtcore.all_finite(v):
             v[~np.isfinite(v)] = 0.0  # (np.where on every tick cost more than the rest here)
         self._v = v
         self._braking = False

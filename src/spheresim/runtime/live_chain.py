@@ -100,11 +100,6 @@ def _array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
     return a
 
 
-def _rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
-    c = 0.5 * (float(np.sum(Ra * Rb)) - 1.0)  # trace(Ra^T Rb) = sum of elementwise products
-    return math.acos(min(1.0, max(-1.0, c)))
-
-
 class SampleGate:
     """Checks every sample before it reaches the cueing (module docstring).
 
@@ -166,8 +161,9 @@ class SampleGate:
         if euler_defect(R, eul) > 1e-3:
             raise _Reject("euler_mismatch", "euler_rad does not describe R_nb")
         w = _array("omega_body_rad_s", w_raw, (3,))
-        if np.abs(w).max() > self.max_rate_rad_s:
-            raise _Reject("out_of_range", f"body rate {np.abs(w).max():.3g} rad/s")
+        w_max = rtcore.abs_max(w)
+        if w_max > self.max_rate_rad_s:
+            raise _Reject("out_of_range", f"body rate {w_max:.3g} rad/s")
         f = None
         if f_raw is not None:
             try:
@@ -184,7 +180,7 @@ class SampleGate:
         if c.t_s <= ref.t_s:
             raise _Reject("duplicate" if c.t_s == ref.t_s else "out_of_order",
                           f"t_s = {c.t_s:.6g} after {ref.t_s:.6g}")
-        ang = _rotation_angle(ref.R_nb, c.R_nb)
+        ang = rtcore.rotation_angle(ref.R_nb, c.R_nb)
         allow = self.max_jump_rad + self.max_rate_rad_s * (c.t_s - ref.t_s)
         if ang > allow:
             raise _Reject("attitude_jump", f"{math.degrees(ang):.1f} deg in "
@@ -289,6 +285,8 @@ class LiveChain:
         self._has_cur = False
         self._ref = np.zeros((3, 3))
         self._dts: deque = deque(maxlen=15)
+        self._dts_added = 0  # intervals appended so far (the median is kept until the next)
+        self._nominal: tuple | None = None
         self.hold_steps = 0
         #: A :class:`~spheresim.runtime.front_worker.FrontWorker` running the cueing and IK,
         #: or None to run them here (tests, the fake clock).
@@ -308,9 +306,10 @@ class LiveChain:
     @property
     def nominal_dt(self) -> float:
         """The source's typical sample interval (s): the median of the recent ones."""
-        if not self._dts:
-            return 0.01
-        return min(0.05, max(1e-3, float(np.median(self._dts))))
+        if self._nominal is None or self._nominal[0] != self._dts_added:
+            m = 0.01 if not self._dts else min(0.05, max(1e-3, float(np.median(self._dts))))
+            self._nominal = (self._dts_added, m)  # until the next interval arrives
+        return self._nominal[1]
 
     def backlog(self) -> float:
         """Playback time queued ahead of the current point (s)."""
@@ -340,8 +339,8 @@ class LiveChain:
     def last_arrival_s(self, value: float | None) -> None:
         self._pb[rtcore.PB_ARRIVAL] = math.nan if value is None else value
 
-    def _push(self, dt: float, q0, qd0, qdd) -> None:
-        """Queue a segment ``(dt, q0, qd0, qdd)`` after the others."""
+    def _slot(self) -> int:
+        """The ring slot after the queued segments (the ring grows if a burst filled it)."""
         pb = self._pb
         K = self._segdt.shape[0]
         n = int(pb[rtcore.PB_COUNT])
@@ -351,11 +350,15 @@ class LiveChain:
             self._segdt = np.concatenate([self._segdt[order], np.zeros(K)])
             pb[rtcore.PB_HEAD] = 0.0
             K *= 2
-        k = (int(pb[rtcore.PB_HEAD]) + n) % K
+        return (int(pb[rtcore.PB_HEAD]) + n) % K
+
+    def _push(self, dt: float, q0, qd0, qdd) -> None:
+        """Queue a segment ``(dt, q0, qd0, qdd)`` after the others."""
+        k = self._slot()
         self._segdt[k] = float(dt)
         seg = self._segs[k]
         seg[0], seg[1], seg[2] = q0, qd0, qdd
-        pb[rtcore.PB_COUNT] = n + 1.0
+        self._pb[rtcore.PB_COUNT] += 1.0
 
     # -- input -----------------------------------------------------------------------------------
     def accept(self, sample: CheckedSample, t: float, anchor_q: np.ndarray, *,
@@ -371,6 +374,7 @@ class LiveChain:
             return True
         dt = sample.t_s - last.t_s
         self._dts.append(dt)
+        self._dts_added += 1
         if self.worker is not None:
             # The costly cueing and IK run in the worker; collect() shapes its answer.
             self.worker.step(self.epoch, sample, dt)
@@ -406,7 +410,10 @@ class LiveChain:
 
     def _queue_segment(self, q_t: np.ndarray, dt: float) -> None:
         backlog = self.backlog()
-        self._push(*self.front.shape(q_t, dt))
+        k = self._slot()
+        self.front.shape_into(q_t, dt, self._segs[k])
+        self._segdt[k] = float(dt)
+        self._pb[rtcore.PB_COUNT] += 1.0
         self.q_target = q_t
         self.speed = min(1.1, max(0.9, 1.0 + (backlog - self.margin_s) / self._speed_tc))
 

@@ -50,7 +50,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..control.base import Reference
-from ..control.compiled import CompiledController
+from ..control.compiled import CompiledController, ControllerBlock
 from ..control.factory import CONTROLLERS, make_controller
 from ..errors import InputError
 from ..model.machine import Machine, load_machine
@@ -61,6 +61,7 @@ from .commands import CommandPort, KeyboardCommands, check_token, new_token
 from .drives import Drive, DriveFeedback, SimDrive
 from .live_chain import CUEING_MODES, LiveChain, SampleGate
 from .log import COLUMNS, ROW_GROUPS, ROW_WIDTH, SOURCE_COLUMNS, RunLog, SourceFields, decode_rows
+from .paths import HomePath, SoftStart
 from .rtenv import RealTimeEnvironment, sleeping_pacing
 from .states import MODES, STATES
 from .supervisor import Supervisor, SupervisorConfig, SupervisorOutput
@@ -206,6 +207,10 @@ class RealTimeLoop:
     compiled_controller : bool
         Run the controller as :class:`~spheresim.control.compiled.CompiledController` (the same law,
         compiled; default) instead of the Python block.
+    fast_tick : bool
+        Fly the supervisor's steady states (homing, parking, holding home, engaged: soft start,
+        live, hold) with one compiled call a tick (:func:`~.rtcore.tick_core`; default), the
+        Python step wherever anything else happens; False: the Python step on every tick.
     front_worker : bool or None
         Run the cueing and inverse kinematics in a worker process one sample ahead
         (:mod:`~spheresim.runtime.front_worker`), so no tick carries them. None (default): with
@@ -222,7 +227,8 @@ class RealTimeLoop:
                  compiled_controller: bool = True, machine_spec: str | None = None,
                  command_token: str | None = None, announce=None,
                  front_worker: bool | None = None, affinity: str = "auto",
-                 sched: str = "auto", floor_s: float | None = None) -> None:
+                 sched: str = "auto", floor_s: float | None = None,
+                 fast_tick: bool = True) -> None:
         if not hasattr(source, "poll"):
             raise InputError(f"source: expected a live source with poll(now_s), got "
                              f"{type(source).__name__}")
@@ -319,6 +325,20 @@ class RealTimeLoop:
         self._fb_last: DriveFeedback | None = None
         self._started = False
         self._standstill_report: dict | None = None
+        # The steady tick (rtcore.tick_core): on unless asked off (``fast_tick=False``: the
+        # Python step on every tick, the reference the tests compare it with).
+        self._fast = bool(fast_tick) and isinstance(self.ctl, ControllerBlock)
+        self._sim_exact = type(self.drive) is SimDrive
+        #: Ticks the steady tick flew (the others ran the Python step).
+        self.fast_ticks = 0
+        self._fbx = np.zeros(9)
+        self._vraw = np.zeros(3)
+        self._vfast = np.zeros(3)
+        g = self.supervisor.guard._out
+        self._guard_rows = (g[0], g[1], g[2])
+        if self._sim_exact:
+            x = self.drive.x  # advanced in place: these views stay the drive's state
+            self._fb_sim = DriveFeedback(x[0:3], x[3:6], x[6:9], 0.0, True)
 
     # -- operator commands -----------------------------------------------------------------------
     def command(self, command: str, reason: str = "api") -> str:
@@ -418,13 +438,128 @@ class RealTimeLoop:
     def _tick(self, t: float) -> None:
         sup, chain, drive = self.supervisor, self.chain, self.drive
         fb = None
+        sim = self._sim_exact  # the simulated drive itself: read only where the Python step runs
+        exchanged = False
         try:
             drive.tick(t)
-            fb = drive.read()
+            if not sim:
+                fb = drive.read()
+            exchanged = True
         except Exception as exc:
             self._exceptions["drive"] = self._exceptions.get("drive", 0) + 1
             self._event(t, "exception", block="drive", error=repr(exc)[:300])
             sup.estop(f"drive failed: {exc!r}"[:200])
+        self._inputs(t)
+        # The steady tick: one compiled call (rtcore.tick_core) does what the supervisor's
+        # step, the playback, the controller and the limiter would, wherever the supervisor's
+        # program says its state allows and nothing is waiting for the Python step (an e-stop,
+        # a command, a resync, a replaced block); it hands anything else back.
+        if (exchanged and self._fast and sup.program[0] != 0.0 and not sup._estop_pending
+                and not sup._commands and sup._pending_start is None
+                and chain.epoch == sup.program_epoch and "step" not in sup.__dict__
+                and "step" not in self.ctl.__dict__):
+            if sim:
+                fbx = drive.x
+            elif fb is not None and fb.ok and not fb.status:
+                fbx = self._fbx
+                try:
+                    fbx[0:3] = fb.angles
+                    fbx[3:6] = fb.rates
+                    fbx[6:9] = fb.currents
+                except (TypeError, ValueError):
+                    fbx = None
+            else:
+                fbx = None
+            if fbx is not None:
+                code = self._fast_step(t, fbx)
+                if code >= 0:
+                    self._fast_send(t, code, fb)
+                    return
+                if code != rtcore.TICK_PYTHON:
+                    self._fast_bad_command(t, code, fb)
+                    return
+        if sim and fb is None:
+            try:
+                fb = drive.read()
+            except Exception as exc:
+                self._exceptions["drive"] = self._exceptions.get("drive", 0) + 1
+                self._event(t, "exception", block="drive", error=repr(exc)[:300])
+                sup.estop(f"drive failed: {exc!r}"[:200])
+        self._control(t, fb)
+
+    def _fast_step(self, t: float, fbx: np.ndarray) -> int:
+        """The compiled steady tick on this tick's feedback (:func:`~.rtcore.tick_core`)."""
+        sup, ch, g, lim, ctl = self.supervisor, self.chain, self.supervisor.guard, \
+            self.supervisor.command_limiter, self.ctl
+        return rtcore.tick_core(sup.program, sup.home, sup.program_path, sup.program_soft,
+                                sup.trip, fbx, sup._x, g.params, g._state, g._req, g._out,
+                                ch._pb, ch._cur, ch._segs, ch._segdt, ch._ref, ctl.row,
+                                ctl.state, self._vraw, lim.params, lim._counts, self._vfast,
+                                t)
+
+    def _fast_out(self, t: float, mode: str) -> SupervisorOutput:
+        """Bring the supervisor's bookkeeping to where its step would have left it."""
+        sup = self.supervisor
+        sup.t = sup._fb_t = t
+        sup._tracking_ok = True
+        sup.mode = mode
+        q, qd, qdd = self._guard_rows
+        return SupervisorOutput(True, q, qd, qdd, mode)
+
+    def _fast_send(self, t: float, code: int, fb) -> None:
+        """The steady tick's end: the replies, then its command to the drive, unless an
+        e-stop has been asked for meanwhile (then the drive brakes, as in the Python tick)."""
+        sup = self.supervisor
+        out = self._fast_out(t, MODES[code])
+        port = self.port
+        if port is not None:
+            port.step_done(sup.state)
+        v = self._vfast
+        try:
+            if sup._estop_pending or sup._estop_flag.is_set():
+                v = self._zeros
+                self.drive.brake()
+            else:
+                self.drive.write(v)
+        except Exception as exc:
+            self._exceptions["drive"] = self._exceptions.get("drive", 0) + 1
+            self._event(t, "exception", block="drive", error=repr(exc)[:300])
+            sup.estop(f"drive write failed: {exc!r}"[:200])
+        self._v_last[:] = v
+        self._out_last = out
+        self._fb_last = fb if fb is not None else self._fb_sim
+        self.fast_ticks += 1
+
+    def _fast_bad_command(self, t: float, code: int, fb) -> None:
+        """The steady tick's controller gave a non-finite command: the Python tick's handling
+        of a controller failure from there on (the guard and the controller have stepped)."""
+        sup = self.supervisor
+        out = self._fast_out(t, self._program_mode())
+        if self.port is not None:
+            self.port.step_done(sup.state)
+        v_raw = self._v_last.copy()
+        self._block_error(t, "controller", FloatingPointError(
+            f"non-finite command {self._vraw.tolist()}"))
+        if fb is None:
+            fb = self.drive.read()
+        self._send(t, out, v_raw, fb)
+
+    def _program_mode(self) -> str:
+        """The reference mode the supervisor's program flies (the steady tick's choice)."""
+        p = self.supervisor.program
+        kind = int(p[rtcore.PR_KIND])
+        if kind == rtcore.K_PATH:
+            return MODES[int(p[rtcore.PR_MODE])]
+        if kind == rtcore.K_ENGAGED:
+            if p[rtcore.PR_SOFT] != 0.0:
+                return "soft-start"
+            return "hold" if p[rtcore.PR_HOLDING] != 0.0 else "live"
+        return "hold-home"
+
+    def _inputs(self, t: float) -> None:
+        """The tick's inputs: operator commands, the pending sample, the source and the gate,
+        the worker's answers."""
+        sup, chain = self.supervisor, self.chain
         port = self.port
         if port is not None:  # what its reader process forwarded: every ESTOP first
             try:
@@ -485,6 +620,12 @@ class RealTimeLoop:
             chain.collect()
         except Exception as exc:
             self._block_error(t, "live chain", exc)
+
+    def _control(self, t: float, fb) -> None:
+        """The Python tick from the playback on: the supervisor's step, the controller, the
+        limiter and the drive."""
+        sup, chain = self.supervisor, self.chain
+        port = self.port
         live = None
         if chain.has_target:
             try:
@@ -526,6 +667,11 @@ class RealTimeLoop:
                 # zero volts on a moving ring would be a current (torque) jolt.
                 v_raw = self._v_last.copy()
                 self._block_error(t, "controller", exc)
+        self._send(t, out, v_raw, fb)
+
+    def _send(self, t: float, out: SupervisorOutput | None, v_raw: np.ndarray, fb) -> None:
+        """The command through the limiter to the drive (or the brake)."""
+        sup, drive = self.supervisor, self.drive
         try:
             v = sup.limit_command(v_raw, out) if out is not None else self._zeros
         except Exception as exc:
@@ -638,7 +784,38 @@ class RealTimeLoop:
         rtcore.all_finite(np.zeros(3))  # the sample gate's laws (1-D and 2-D arrays)
         rtcore.all_finite(np.eye(3))
         rtcore.euler_defect(np.eye(3), np.zeros(3))
+        rtcore.rotation_angle(np.eye(3), np.eye(3))
+        rtcore.abs_max(np.zeros(3))
         self._row(0.0, 0.0)
+        # The paths' planners and compiled evaluations (a moving start: both phases, both
+        # blends), whose first calls would otherwise load or compile inside a tick.
+        q1, v1 = np.full(3, 0.1), np.full(3, 0.05)
+        path = HomePath(0.0, q1, v1, np.zeros(3), brake=sup.brake_limits, move=sup.home_limits)
+        for tp in (0.5 * path.brake_s, path.brake_s + 0.5 * path.return_s):
+            path.evaluate(tp)
+        for v0 in (np.zeros(3), v1):
+            soft = SoftStart(0.0, q1, np.zeros(3), rate_budget=sup._soft_rate,
+                             accel_budget=sup._soft_accel, anchor_rate=v0,
+                             brake=sup.brake_limits)
+            soft.blend(0.5 * soft.brake_s, q1, v1, v1)
+        # The steady tick, on copies (compiling it takes seconds without numba's cache), with
+        # a path and a soft start as the run's will be.
+        g, lim, ch = sup.guard, sup.command_limiter, self.chain
+        prog = sup.program.copy()
+        prog[rtcore.PR_KIND] = rtcore.K_PARKED
+        rtcore.tick_core(prog, np.zeros(3), sup._no_path, sup._no_soft, sup.trip, np.zeros(9),
+                         np.zeros(9), g.params, np.zeros((2, 3)), np.zeros((3, 3)),
+                         np.zeros((4, 3)), ch._pb.copy(), np.zeros((3, 3)),
+                         np.zeros_like(ch._segs), np.zeros_like(ch._segdt), np.zeros((3, 3)),
+                         self.ctl.row, np.zeros_like(self.ctl.state), np.zeros(3), lim.params,
+                         np.zeros_like(lim._counts), np.zeros(3), 0.0)
+        prog[rtcore.PR_KIND] = rtcore.K_PATH
+        rtcore.tick_core(prog, np.zeros(3), path.packed, soft.packed, sup.trip, np.zeros(9),
+                         np.zeros(9), g.params, np.zeros((2, 3)), np.zeros((3, 3)),
+                         np.zeros((4, 3)), ch._pb.copy(), np.zeros((3, 3)),
+                         np.zeros_like(ch._segs), np.zeros_like(ch._segdt), np.zeros((3, 3)),
+                         self.ctl.row, np.zeros_like(self.ctl.state), np.zeros(3), lim.params,
+                         np.zeros_like(lim._counts), np.zeros(3), 0.0)
 
     def run(self, duration_s: float | None = None, *, max_end_s: float = 600.0) -> RunReport:
         """Run until ``duration_s`` (s of loop time; None: until ``quit``), then park.
@@ -841,6 +1018,7 @@ class RealTimeLoop:
                      "gate_resyncs": self.gate.resyncs},
             "source_events_not_logged": self._src_ev_suppressed,
             "drive": self.drive.stats,
+            "steady_ticks": self.fast_ticks,
         }
         details["realtime"] = (dict(env.report, switch_interval_s=2e-4) if env is not None else
                                {"used": False, "why": "fake clock" if not real else

@@ -369,7 +369,6 @@ class HomePath:
         hp[:, rtcore.HP_HOME] = self.home
         hp[:, rtcore.HP_TR1:rtcore.HP_TR2] = b
         hp[:, rtcore.HP_TR2:rtcore.HP_WIDTH] = r
-        hp.setflags(write=False)
         return hp
 
 
@@ -444,7 +443,6 @@ class SoftStart:
                 return None
             sp[:, rtcore.SS_HAS_BRAKE] = 1.0
             sp[:, rtcore.SS_TR:rtcore.SS_WIDTH] = b
-        sp.setflags(write=False)
         return sp
 
     def _anchor(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

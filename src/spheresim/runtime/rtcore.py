@@ -680,3 +680,27 @@ def tick_core(prog: np.ndarray, home: np.ndarray, hp: np.ndarray, sp: np.ndarray
         return TICK_BAD_COMMAND
     command_limit(cp, vraw, x[0:3], x[3:6], x[6:9], v, counts)
     return mode
+
+
+@nb.njit(cache=True)
+def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    """The angle (rad) of the rotation between ``Ra`` and ``Rb`` (3, 3):
+    ``acos((trace(Ra^T Rb) - 1) / 2)``, the cosine clipped to [-1, 1] (the sample gate's jump
+    check)."""
+    tr = 0.0
+    for a in range(3):
+        for b in range(3):
+            tr += Ra[a, b] * Rb[a, b]  # trace(Ra^T Rb) = sum of elementwise products
+    c = 0.5 * (tr - 1.0)
+    return math.acos(min(1.0, max(-1.0, c)))
+
+
+@nb.njit(cache=True)
+def abs_max(a: np.ndarray) -> float:
+    """The largest absolute value of the 1-D array ``a`` (NaN if any value is NaN)."""
+    m = 0.0
+    for v in a:
+        if math.isnan(v):
+            return math.nan
+        m = max(m, abs(v))
+    return m

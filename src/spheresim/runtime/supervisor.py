@@ -327,6 +327,21 @@ class Supervisor:
         self._tracking_ok = True
         self._pending_start: tuple[float, str] | None = None
         self.t = 0.0
+        # The steady tick's program (rtcore.tick_core): what this state flies, set at the end
+        # of every step and cleared by every transition; K_NONE: the Python step must run.
+        prog = {"kind": rtcore.K_NONE, "mode": 0.0, "h": self.h, "watchdog_s": c.watchdog_s,
+                "park_after_s": c.park_after_s, "settle_s": c.settle_timeout_s,
+                "track_rad": c.max_tracking_error_rad, "home_tol_rad": c.home_tolerance_rad,
+                "home_tol_rad_s": c.home_rate_tolerance_rad_s, "since": 0.0, "holding": 0.0,
+                "soft": 0.0}
+        self.program = np.array([prog[f] for f in rtcore.PROGRAM_FIELDS], dtype=float)
+        self._no_path = np.zeros((3, rtcore.HP_WIDTH))
+        self._no_soft = np.zeros((3, rtcore.SS_WIDTH))
+        #: The packed path and soft start the program flies (zeros when none).
+        self.program_path = self._no_path
+        self.program_soft = self._no_soft
+        #: The live chain's epoch the program was set for (a resync needs the Python step).
+        self.program_epoch = -1
 
     # -- thread-safe requests ------------------------------------------------------------------
     def estop(self, reason: str = "api") -> None:
@@ -379,6 +394,7 @@ class Supervisor:
             if strict:
                 raise TransitionRefused(f"{frm} -> {to} is not allowed ({reason})")
             return False
+        self.program[rtcore.PR_KIND] = rtcore.K_NONE  # the new state's first tick is Python's
         self.transitions.append([round(t, 6), frm, to, reason])
         self._event("transition", frm=frm, to=to, reason=reason)
         self.state = to
@@ -598,7 +614,8 @@ class Supervisor:
         return SupervisorOutput(False, np.array(q, dtype=float), np.zeros(3), np.zeros(3), "off")
 
     def step(self, t: float, fb, chain=None, live=None) -> SupervisorOutput:
-        """One tick.
+        """One tick (:meth:`_step`), then the program of the steady tick for the next one
+        (:meth:`_set_program`).
 
         Parameters
         ----------
@@ -611,6 +628,45 @@ class Supervisor:
         live : tuple (q, qd, qdd) or None
             The live reference of this tick (``chain.reference(t)``), if any.
         """
+        self.program[rtcore.PR_KIND] = rtcore.K_NONE
+        out = self._step(t, fb, chain, live)
+        self._set_program(chain)
+        return out
+
+    def _set_program(self, chain) -> None:
+        """What the steady tick (:func:`~.rtcore.tick_core`) may fly from the next tick on: the
+        state's reference, while nothing but the checks of that function could change it (no
+        request queued, feedback good, the path or the soft start packed)."""
+        p = self.program
+        p[rtcore.PR_KIND] = rtcore.K_NONE
+        if (self._fb_q is None or self._fb_bad_since is not None or self._estop_pending
+                or self._commands or self._pending_start is not None):
+            return
+        st = self.state
+        kind = rtcore.K_NONE
+        self.program_path, self.program_soft = self._no_path, self._no_soft
+        if st in ("homing", "parking"):
+            if self._path is not None and self._path.packed is not None:
+                kind = rtcore.K_PATH
+                p[rtcore.PR_MODE] = MODES.index(st)
+                self.program_path = self._path.packed
+        elif st == "ready":
+            kind = rtcore.K_READY
+            p[rtcore.PR_SINCE] = self.state_since
+        elif st == "parked":
+            kind = rtcore.K_PARKED
+        elif st == "engaged" and chain is not None and chain.epoch == self._epoch:
+            p[rtcore.PR_HOLDING] = 1.0 if self._holding else 0.0
+            if self._soft is None:
+                kind, p[rtcore.PR_SOFT] = rtcore.K_ENGAGED, 0.0
+            elif self._soft.packed is not None:
+                kind, p[rtcore.PR_SOFT] = rtcore.K_ENGAGED, 1.0
+                self.program_soft = self._soft.packed
+        self.program_epoch = chain.epoch if chain is not None else -1
+        p[rtcore.PR_KIND] = kind
+
+    def _step(self, t: float, fb, chain=None, live=None) -> SupervisorOutput:
+        """One tick of the state machine (:meth:`step`)."""
         self.t = t
         # Clear the flag first: a request arriving meanwhile sets it again (and stays queued).
         if self._estop_flag.is_set():  # (clearing takes the event's lock: only when set)
