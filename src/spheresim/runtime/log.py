@@ -5,8 +5,9 @@ column per entry of :data:`COLUMNS` (its width comes from the column definitions
 columns ``state`` and ``mode`` hold their index in :data:`~.states.STATES` and
 :data:`~.states.MODES`): the compiled :func:`~.rtcore.write_row` fills it, nothing is allocated
 and nothing blocks (when ``max_queue`` rows wait, the row is dropped and counted). Events (rare)
-go to a ``collections.deque``. A sender thread takes both every 10 ms and pipes them to a writer
-*process* (:mod:`~spheresim.runtime._log_writer`): the rows as one block of raw float64 bytes,
+go to a ``collections.deque``. Every 10 ms the sender — a thread, or, in the real-time loop, the
+loop itself after a tick (``sender="caller"``, :meth:`RunLog.pump`: no second thread competing
+for the interpreter lock) — takes both and pipes them to a writer *process* (:mod:`~spheresim.runtime._log_writer`): the rows as one block of raw float64 bytes,
 which the writer decodes, formats and writes, flushing both files after every batch: formatting
 1000 CSV rows a second in the real-time process held its interpreter lock often enough to double
 the missed deadlines at 1 kHz (measured). A crash of
@@ -38,6 +39,7 @@ import collections
 import csv
 import json
 import math
+import os
 import pickle
 import struct
 import subprocess
@@ -222,7 +224,10 @@ class RunLog:
     """
 
     def __init__(self, path: str | Path, *, send_interval_s: float = 0.01,
-                 fsync_interval_s: float | None = 1.0, max_queue: int = 200_000) -> None:
+                 fsync_interval_s: float | None = 1.0, max_queue: int = 200_000,
+                 sender: str = "thread") -> None:
+        if sender not in ("thread", "caller"):
+            raise ValueError(f"sender = {sender!r}; expected 'thread' or 'caller'")
         self.path = Path(path)
         self.events_path = events_path_for(self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -246,18 +251,80 @@ class RunLog:
         self.rows = self.events = self.dropped = 0
         self.error: str | None = None
         self._closed = False
-        self._thread = threading.Thread(target=self._run, name="run-log-sender", daemon=True)
-        self._thread.start()
+        self.sender = sender
+        self._thread: threading.Thread | None = None
+        if sender == "thread":
+            self._thread = threading.Thread(target=self._run, name="run-log-sender",
+                                            daemon=True)
+            self._thread.start()
+        else:
+            # The caller sends (pump): no second thread in the real-time process. A sender
+            # thread there took the interpreter lock from the loop every 10 ms, and whenever
+            # the loop made a system call (each releases the lock), for up to the switch
+            # interval: ~1 % of the ticks 100-300 µs longer (measured).
+            self._fd = self._pipe.fileno()
+            os.set_blocking(self._fd, False)
+            self._unsent = b""
+            self._last_send = -math.inf
 
     @property
     def helper_ids(self) -> list[int]:
         """The writer's process id and the sender thread's id (kept off the loop's core)."""
-        return [self._proc.pid, self._thread.native_id or 0]
+        tid = self._thread.native_id if self._thread is not None else None
+        return [self._proc.pid] + ([tid] if tid else [])
 
     @property
     def alive(self) -> bool:
-        """The sender thread and the writer process are running."""
-        return self._thread.is_alive() and self._proc.poll() is None
+        """The sender (thread, or the caller's pipe) and the writer process are running."""
+        sending = self._thread.is_alive() if self._thread is not None else self.error is None
+        return sending and self._proc.poll() is None
+
+    # -- the caller as the sender (sender="caller") ----------------------------------------------
+    def pump(self, *, max_events: int = 4) -> None:
+        """Send what waits to the writer, at most every ``send_interval_s`` and never blocking
+        (``sender="caller"``; the real-time loop calls it after each tick's row). A writer
+        that is behind keeps the rows in the ring until the pipe takes them again; at most
+        ``max_events`` events are serialised per call (each costs tens of µs)."""
+        now = time.monotonic()
+        if now - self._last_send < self.send_interval_s or self.error is not None:
+            return
+        self._last_send = now
+        if self._unsent:
+            self._write_unsent()
+            if self._unsent:
+                return
+        msg = self._message(max_events)
+        if msg:
+            self._unsent = msg
+            self._write_unsent()
+
+    def _message(self, max_events: int | None) -> bytes:
+        """The rows and events waiting, framed for the writer (b"" if none)."""
+        items: list = []
+        block = self._take_rows()
+        if block is not None:
+            items.append(block)
+        q = self._q
+        while q and (max_events is None or len(items) < max_events + 1):
+            it = q.popleft()
+            if isinstance(it, dict):
+                items.append(json.dumps(_clean(it), default=_json_default) + "\n")
+                self.events += 1
+        if not items:
+            return b""
+        data = pickle.dumps(items, protocol=pickle.HIGHEST_PROTOCOL)
+        return struct.pack("<I", len(data)) + data
+
+    def _write_unsent(self) -> None:
+        try:
+            n = os.write(self._fd, self._unsent)
+        except BlockingIOError:
+            return
+        except OSError as exc:  # the writer died: record, stop sending
+            self.error = repr(exc)
+            self._unsent = b""
+            return
+        self._unsent = self._unsent[n:]
 
     # -- producer side (the real-time thread) ----------------------------------------------------
     def _put(self, item) -> None:
@@ -328,6 +395,22 @@ class RunLog:
             except Exception:
                 pass
 
+    def _close_caller(self, timeout_s: float) -> None:
+        """The caller's last send: everything left, waiting for the pipe (bounded)."""
+        end = time.monotonic() + timeout_s
+        if self.error is None:
+            self._unsent += self._message(None)
+            while self._unsent and self.error is None and time.monotonic() < end:
+                self._write_unsent()
+                if self._unsent:
+                    time.sleep(0.001)
+            if self._unsent and self.error is None:
+                self.error = "the log writer did not take the last rows in time"
+        try:
+            self._pipe.close()
+        except Exception:
+            pass
+
     def _take_rows(self) -> bytes | None:
         """The rows written since the last call, as raw float64 bytes (sender thread)."""
         w, r = self._w, self._r
@@ -348,8 +431,11 @@ class RunLog:
         if self._closed:
             return
         self._closed = True
-        self._q.append(_STOP)
-        self._thread.join(timeout_s)
+        if self._thread is not None:
+            self._q.append(_STOP)
+            self._thread.join(timeout_s)
+        else:
+            self._close_caller(timeout_s)
         try:
             self._proc.wait(timeout_s)
         except subprocess.TimeoutExpired:

@@ -832,7 +832,7 @@ class RealTimeLoop:
         self._started = True
         self._warm_up()
         if self.log_path is not None:
-            self.log = RunLog(self.log_path)
+            self.log = RunLog(self.log_path, sender="caller")  # pumped after each tick
         kb = None
         try:
             use_worker = self._front_worker
@@ -939,6 +939,7 @@ class RealTimeLoop:
                         row = self._row(t, tick_us)
                         if self.log is not None:
                             self.log.put(row)
+                            self.log.pump()
                         if self.record:
                             self._rows.append(row.copy())
                     except Exception as exc:
