@@ -331,6 +331,7 @@ class RealTimeLoop:
         self._sim_exact = type(self.drive) is SimDrive
         #: Ticks the steady tick flew (the others ran the Python step).
         self.fast_ticks = 0
+        self._fast_modes = np.zeros(len(MODES), dtype=np.int64)
         self._fbx = np.zeros(9)
         self._vraw = np.zeros(3)
         self._vfast = np.zeros(3)
@@ -529,6 +530,7 @@ class RealTimeLoop:
         self._out_last = out
         self._fb_last = fb if fb is not None else self._fb_sim
         self.fast_ticks += 1
+        self._fast_modes[code] += 1
 
     def _fast_bad_command(self, t: float, code: int, fb) -> None:
         """The steady tick's controller gave a non-finite command: the Python tick's handling
@@ -1019,7 +1021,9 @@ class RealTimeLoop:
                      "gate_resyncs": self.gate.resyncs},
             "source_events_not_logged": self._src_ev_suppressed,
             "drive": self.drive.stats,
-            "steady_ticks": self.fast_ticks,
+            "steady_ticks": {"total": self.fast_ticks,
+                             **{m: int(n) for m, n in zip(MODES, self._fast_modes, strict=True)
+                                if n}},
         }
         details["realtime"] = (dict(env.report, switch_interval_s=2e-4) if env is not None else
                                {"used": False, "why": "fake clock" if not real else
