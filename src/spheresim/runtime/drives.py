@@ -286,6 +286,13 @@ class SimDrive(Drive):
         self._braking = False
         self.writes += 1
 
+    def write_limited(self, v: np.ndarray) -> None:
+        """:meth:`write` for the loop's own command: a finite (3,) float64 array straight
+        from the command limiter (copied; no conversion, no check)."""
+        self._v = v.copy()
+        self._braking = False
+        self.writes += 1
+
     def brake(self) -> None:
         """Braking mode (class docstring): zero volts within the safety current limit."""
         self._v = np.zeros(3)

@@ -336,7 +336,7 @@ class RealTimeLoop:
         self._vraw = np.zeros(3)
         self._vfast = np.zeros(3)
         g = self.supervisor.guard._out
-        self._guard_rows = (g[0], g[1], g[2])
+        self._fast_outs = {m: SupervisorOutput(True, g[0], g[1], g[2], m) for m in MODES}
         if self._sim_exact:
             x = self.drive.x  # advanced in place: these views stay the drive's state
             self._fb_sim = DriveFeedback(x[0:3], x[3:6], x[6:9], 0.0, True)
@@ -401,6 +401,8 @@ class RealTimeLoop:
         if not evs:
             return
         try:
+            if evs[-1] is self._seen_event:  # nothing new (most ticks): no snapshot
+                return
             snapshot = list(evs)
         except Exception:
             return
@@ -499,13 +501,13 @@ class RealTimeLoop:
                                 t)
 
     def _fast_out(self, t: float, mode: str) -> SupervisorOutput:
-        """Bring the supervisor's bookkeeping to where its step would have left it."""
+        """Bring the supervisor's bookkeeping to where its step would have left it; the
+        tick's output (one per mode, made once: its arrays are the guard's own buffers)."""
         sup = self.supervisor
         sup.t = sup._fb_t = t
         sup._tracking_ok = True
         sup.mode = mode
-        q, qd, qdd = self._guard_rows
-        return SupervisorOutput(True, q, qd, qdd, mode)
+        return self._fast_outs[mode]
 
     def _fast_send(self, t: float, code: int, fb) -> None:
         """The steady tick's end: the replies, then its command to the drive, unless an
@@ -513,13 +515,16 @@ class RealTimeLoop:
         sup = self.supervisor
         out = self._fast_out(t, MODES[code])
         port = self.port
-        if port is not None:
+        if port is not None and port._replies:
             port.step_done(sup.state)
         v = self._vfast
         try:
-            if sup._estop_pending or sup._estop_flag.is_set():
+            # (estop() queues its reason before it sets the flag: the queue is enough here)
+            if sup._estop_pending:
                 v = self._zeros
                 self.drive.brake()
+            elif self._sim_exact:
+                self.drive.write_limited(v)
             else:
                 self.drive.write(v)
         except Exception as exc:
