@@ -481,7 +481,7 @@ class RealTimeLoop:
                 if code != rtcore.TICK_PYTHON:
                     self._fast_bad_command(t, code, fb)
                     return
-        if sim and fb is None:
+        if sim and fb is None and exchanged:
             try:
                 fb = drive.read()
             except Exception as exc:
@@ -794,6 +794,15 @@ class RealTimeLoop:
         rtcore.rotation_angle(np.eye(3), np.eye(3))
         rtcore.abs_max(np.zeros(3))
         self._row(0.0, 0.0)
+        # The front half's reset (a resynchronisation runs it in the tick): its first call
+        # took ~10 ms here (first calls of its laws); on a level, resting sample, then undone
+        # by the run's own first reset.
+        from .live_chain import CheckedSample
+
+        level = CheckedSample(0.0, np.eye(3), np.zeros(3), np.zeros(3),
+                              np.array([0.0, 0.0, -9.80665]))
+        self.chain.front.reset(level, q_anchor=np.zeros(3))
+        self.chain.front.hold(self.h)
         # The paths' planners and compiled evaluations (a moving start: both phases, both
         # blends), whose first calls would otherwise load or compile inside a tick.
         q1, v1 = np.full(3, 0.1), np.full(3, 0.05)

@@ -353,27 +353,20 @@ def pack_ruckig(trajectory) -> np.ndarray | None:
     profiles = trajectory.profiles
     if len(profiles) != 1 or len(profiles[0]) != 3:
         return None
-    out = np.zeros((3, TRAJ_WIDTH))
-    for j, pr in enumerate(profiles[0]):
+    rows = []
+    for pr in profiles[0]:
         if pr.accel.duration != 0.0:
             return None
-        r = out[j]
         b = pr.brake
-        r[TR_BD] = b.duration
-        r[TR_BT:TR_BT + 2] = b.t
-        r[TR_BP:TR_BP + 2] = b.p
-        r[TR_BV:TR_BV + 2] = b.v
-        r[TR_BA:TR_BA + 2] = b.a
-        r[TR_BJ:TR_BJ + 2] = b.j
-        acc = 0.0
-        for k, dt in enumerate(pr.t):  # ruckig's t_sum: the running sum, in order
-            acc = dt if k == 0 else acc + dt
-            r[TR_TS + k] = acc
-        r[TR_P:TR_P + 8] = pr.p
-        r[TR_V:TR_V + 8] = pr.v
-        r[TR_A:TR_A + 8] = pr.a
-        r[TR_J:TR_J + 7] = pr.j
-        r[TR_DUR] = trajectory.duration
+        t = pr.t
+        t_sum = [t[0]]
+        for dt in t[1:]:  # ruckig's t_sum: the running sum, in order
+            t_sum.append(t_sum[-1] + dt)
+        rows.append([b.duration, *b.t, *b.p, *b.v, *b.a, *b.j, *t_sum, *pr.p, *pr.v, *pr.a,
+                     *pr.j, trajectory.duration])
+    out = np.array(rows, dtype=float)
+    if out.shape != (3, TRAJ_WIDTH):
+        return None
     return out
 
 

@@ -394,7 +394,9 @@ class Supervisor:
             if strict:
                 raise TransitionRefused(f"{frm} -> {to} is not allowed ({reason})")
             return False
-        self.program[rtcore.PR_KIND] = rtcore.K_NONE  # the new state's first tick is Python's
+        # No steady tick until a step has set the program for the new state (a transition
+        # outside the step, e.g. a fault from the loop, leaves the next tick to the step).
+        self.program[rtcore.PR_KIND] = rtcore.K_NONE
         self.transitions.append([round(t, 6), frm, to, reason])
         self._event("transition", frm=frm, to=to, reason=reason)
         self.state = to
