@@ -153,17 +153,11 @@ class SampleGate:
             raise _Reject("not_a_sample", f"t_s = {t_raw!r}"[:200]) from None
         if not math.isfinite(t):
             raise _Reject("non_finite", f"t_s = {t}")
-        R = _array("R_nb", R_raw, (3, 3))
-        dev, det = rotation_defects(R)  # the inverse kinematics' own check, compiled
-        if dev > 1e-3 or det < 0.0:
-            raise _Reject("bad_rotation", "R_nb is not a proper rotation")
-        eul = _array("euler_rad", e_raw, (3,))
-        if euler_defect(R, eul) > 1e-3:
-            raise _Reject("euler_mismatch", "euler_rad does not describe R_nb")
-        w = _array("omega_body_rad_s", w_raw, (3,))
-        w_max = rtcore.abs_max(w)
-        if w_max > self.max_rate_rad_s:
-            raise _Reject("out_of_range", f"body rate {w_max:.3g} rad/s")
+        good = self._parse_good(R_raw, e_raw, w_raw)
+        if good is not None:  # (a sample that fails is checked again, step by step, below)
+            R, eul, w = good
+        else:
+            R, eul, w = self._parse_steps(R_raw, e_raw, w_raw)
         f = None
         if f_raw is not None:
             try:
@@ -175,6 +169,37 @@ class SampleGate:
         if f is None and self.need_specific_force:
             raise _Reject("incomplete", "no specific force (the specific-force cueing needs it)")
         return CheckedSample(t, R, eul, w, f)
+
+    def _parse_good(self, R_raw, e_raw, w_raw):
+        """``(R, euler, omega)`` as arrays if they pass every numeric check at once (the
+        compiled :func:`~.rtcore.sample_checks`: one call for the six checks below), else
+        None."""
+        try:
+            R = np.array(R_raw, dtype=float)
+            eul = np.array(e_raw, dtype=float)
+            w = np.array(w_raw, dtype=float)
+        except (TypeError, ValueError):
+            return None
+        if R.shape != (3, 3) or eul.shape != (3,) or w.shape != (3,):
+            return None
+        if not rtcore.sample_checks(R, eul, w, self.max_rate_rad_s):
+            return None
+        return R, eul, w
+
+    def _parse_steps(self, R_raw, e_raw, w_raw):
+        """The checks of :meth:`_parse_good` one by one, raising the first that fails."""
+        R = _array("R_nb", R_raw, (3, 3))
+        dev, det = rotation_defects(R)  # the inverse kinematics' own check, compiled
+        if dev > 1e-3 or det < 0.0:
+            raise _Reject("bad_rotation", "R_nb is not a proper rotation")
+        eul = _array("euler_rad", e_raw, (3,))
+        if euler_defect(R, eul) > 1e-3:
+            raise _Reject("euler_mismatch", "euler_rad does not describe R_nb")
+        w = _array("omega_body_rad_s", w_raw, (3,))
+        w_max = rtcore.abs_max(w)
+        if w_max > self.max_rate_rad_s:
+            raise _Reject("out_of_range", f"body rate {w_max:.3g} rad/s")
+        return R, eul, w
 
     def _against(self, ref: CheckedSample, c: CheckedSample) -> None:
         if c.t_s <= ref.t_s:

@@ -793,6 +793,7 @@ class RealTimeLoop:
         rtcore.euler_defect(np.eye(3), np.zeros(3))
         rtcore.rotation_angle(np.eye(3), np.eye(3))
         rtcore.abs_max(np.zeros(3))
+        rtcore.sample_checks(np.eye(3), np.zeros(3), np.zeros(3), 1.0)
         self._row(0.0, 0.0)
         # The front half's reset (a resynchronisation runs it in the tick): its first call
         # took ~10 ms here (first calls of its laws); on a level, resting sample, then undone

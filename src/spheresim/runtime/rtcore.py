@@ -29,6 +29,7 @@ import numpy as np
 
 from ..control.compiled import control_step
 from ..control.shaping import axis_accel
+from ..model.inverse_kinematics import rotation_defects
 from ..model.kernel import rk4_inplace
 from .states import MODES
 
@@ -39,7 +40,8 @@ MODE_HOLD_HOME, MODE_SOFT, MODE_LIVE, MODE_HOLD = (MODES.index("hold-home"),
 __all__ = ["CHECK_REASONS", "GUARD_FIELDS", "LIMITER_COUNTS", "LIMITER_FIELDS", "PLAYBACK_FIELDS",
            "PROGRAM_FIELDS", "TRAJ_FIELDS", "TRIP_FIELDS", "all_finite", "at_home",
            "command_limit", "euler_defect", "guard_step", "home_path_point", "measured_check",
-           "pack_ruckig", "playback_advance", "segment_point", "sim_advance", "smoothstep",
+           "pack_ruckig", "playback_advance", "sample_checks", "segment_point", "sim_advance",
+           "smoothstep",
            "soft_blend", "take_feedback", "tick_core", "traj_point", "write_row"]
 
 #: Rows of the reference guard's parameters: rate and acceleration limits, the angle limits
@@ -697,3 +699,24 @@ def abs_max(a: np.ndarray) -> float:
             return math.nan
         m = max(m, abs(v))
     return m
+
+
+@nb.njit(cache=True)
+def sample_checks(R: np.ndarray, eul: np.ndarray, w: np.ndarray, max_rate: float) -> bool:
+    """Whether a sample's rotation ``R`` (3, 3), Euler angles ``eul`` (3,) and body rates
+    ``w`` (3,) pass every numeric check of the sample gate at once: all finite, ``R`` a proper
+    rotation (to 1e-3, :func:`~spheresim.model.inverse_kinematics.rotation_defects`), ``eul``
+    describing it (to 1e-3, :func:`euler_defect`), every rate within ``max_rate`` (rad/s).
+    (A sample that fails goes through the gate's checks one by one, which name the reason.)"""
+    for a in range(3):
+        if not (math.isfinite(eul[a]) and math.isfinite(w[a])):
+            return False
+        for b in range(3):
+            if not math.isfinite(R[a, b]):
+                return False
+    dev, det = rotation_defects(R)
+    if dev > 1e-3 or det < 0.0:
+        return False
+    if euler_defect(R, eul) > 1e-3:
+        return False
+    return abs_max(w) <= max_rate
