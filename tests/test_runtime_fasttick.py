@@ -19,8 +19,7 @@ from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchroniza
 
 from spheresim.model.machine import load_machine
 from spheresim.runtime import FakeClock, PacedTraceSource, RealTimeLoop, SupervisorConfig, rtcore
-from spheresim.runtime.log import read_log
-from spheresim.runtime.log import RunLog
+from spheresim.runtime.log import RunLog, read_log
 from spheresim.runtime.paths import HomePath, SoftStart
 from spheresim.runtime.supervisor import Supervisor
 from spheresim.sources.base import FlightTrace, _euler321_to_R
@@ -177,8 +176,8 @@ class _DequePlayback:
 @given(st.lists(st.tuples(st.floats(0.002, 0.03), st.integers(0, 3), st.floats(0.9, 1.1)),
                 min_size=5, max_size=40), st.integers(0, 2**31 - 1))
 def test_playback_ring_plays_what_the_deque_played(machine, plan, seed):
-    from spheresim.runtime.live_chain import LiveChain
     from spheresim.runtime.limits import axis_limits
+    from spheresim.runtime.live_chain import LiveChain
 
     rng = np.random.default_rng(seed)
     ch = LiveChain(axis_limits(machine))
@@ -211,8 +210,8 @@ def test_playback_ring_plays_what_the_deque_played(machine, plan, seed):
 
 
 def test_the_ring_grows_in_order_when_a_burst_fills_it(machine):
-    from spheresim.runtime.live_chain import LiveChain
     from spheresim.runtime.limits import axis_limits
+    from spheresim.runtime.live_chain import LiveChain
 
     ch = LiveChain(axis_limits(machine))
     ch._pb[rtcore.PB_HEAD] = 60.0  # wrapped around the 64 slots

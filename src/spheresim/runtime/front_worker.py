@@ -144,7 +144,7 @@ class FrontWorker:
         self._proc: Any = None
         self._conn: Any = None
         self._ready: Any = None
-        self._fd: int | None = None
+        self._fd = -1  # the pipe's descriptor once started
         self._partial = b""
         self.alive = False
 
@@ -233,7 +233,7 @@ class FrontWorker:
 
     def close(self) -> None:
         """Stop the worker (politely, then by force) and close the pipe."""
-        if self._conn is not None and self._fd is not None:
+        if self._conn is not None and self._fd >= 0:
             try:
                 os.write(self._fd, _request(_STOP, 0, None))
             except OSError:

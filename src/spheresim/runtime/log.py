@@ -7,8 +7,9 @@ columns ``state`` and ``mode`` hold their index in :data:`~.states.STATES` and
 and nothing blocks (when ``max_queue`` rows wait, the row is dropped and counted). Events (rare)
 go to a ``collections.deque``. Every 10 ms the sender — a thread, or, in the real-time loop, the
 loop itself after a tick (``sender="caller"``, :meth:`RunLog.pump`: no second thread competing
-for the interpreter lock) — takes both and pipes them to a writer *process* (:mod:`~spheresim.runtime._log_writer`): the rows as one block of raw float64 bytes,
-which the writer decodes, formats and writes, flushing both files after every batch: formatting
+for the interpreter lock) — takes both and pipes them to a writer *process*
+(:mod:`~spheresim.runtime._log_writer`): the rows as one block of raw float64 bytes, which
+the writer decodes, formats and writes, flushing both files after every batch: formatting
 1000 CSV rows a second in the real-time process held its interpreter lock often enough to double
 the missed deadlines at 1 kHz (measured). A crash of
 the real-time process loses only what it had not sent (~10-20 ms): the writer sees the pipe end

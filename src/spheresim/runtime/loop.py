@@ -328,7 +328,9 @@ class RealTimeLoop:
         # The steady tick (rtcore.tick_core): on unless asked off (``fast_tick=False``: the
         # Python step on every tick, the reference the tests compare it with).
         self._fast = bool(fast_tick) and isinstance(self.ctl, ControllerBlock)
-        self._sim_exact = type(self.drive) is SimDrive
+        #: The drive when it is the simulated drive itself (not a subclass): advanced in place,
+        #: read by the steady tick without a DriveFeedback.
+        self._sim_drive = self.drive if type(self.drive) is SimDrive else None
         #: Ticks the steady tick flew (the others ran the Python step).
         self.fast_ticks = 0
         self._fast_modes = np.zeros(len(MODES), dtype=np.int64)
@@ -337,8 +339,8 @@ class RealTimeLoop:
         self._vfast = np.zeros(3)
         g = self.supervisor.guard._out
         self._fast_outs = {m: SupervisorOutput(True, g[0], g[1], g[2], m) for m in MODES}
-        if self._sim_exact:
-            x = self.drive.x  # advanced in place: these views stay the drive's state
+        if self._sim_drive is not None:
+            x = self._sim_drive.x  # advanced in place: these views stay the drive's state
             self._fb_sim = DriveFeedback(x[0:3], x[3:6], x[6:9], 0.0, True)
 
     # -- operator commands -----------------------------------------------------------------------
@@ -441,7 +443,8 @@ class RealTimeLoop:
     def _tick(self, t: float) -> None:
         sup, chain, drive = self.supervisor, self.chain, self.drive
         fb = None
-        sim = self._sim_exact  # the simulated drive itself: read only where the Python step runs
+        sd = self._sim_drive  # the simulated drive itself: read only where the Python step runs
+        sim = sd is not None
         exchanged = False
         try:
             drive.tick(t)
@@ -461,8 +464,8 @@ class RealTimeLoop:
                 and not sup._commands and sup._pending_start is None
                 and chain.epoch == sup.program_epoch and "step" not in sup.__dict__
                 and "step" not in self.ctl.__dict__):
-            if sim:
-                fbx = drive.x
+            if sd is not None:
+                fbx = sd.x
             elif fb is not None and fb.ok and not fb.status:
                 fbx = self._fbx
                 try:
@@ -523,8 +526,8 @@ class RealTimeLoop:
             if sup._estop_pending:
                 v = self._zeros
                 self.drive.brake()
-            elif self._sim_exact:
-                self.drive.write_limited(v)
+            elif self._sim_drive is not None:
+                self._sim_drive.write_limited(v)
             else:
                 self.drive.write(v)
         except Exception as exc:
@@ -827,6 +830,7 @@ class RealTimeLoop:
                          self.ctl.row, np.zeros_like(self.ctl.state), np.zeros(3), lim.params,
                          np.zeros_like(lim._counts), np.zeros(3), 0.0)
         prog[rtcore.PR_KIND] = rtcore.K_PATH
+        assert path.packed is not None and soft.packed is not None, "ruckig's plans pack"
         rtcore.tick_core(prog, np.zeros(3), path.packed, soft.packed, sup.trip, np.zeros(9),
                          np.zeros(9), g.params, np.zeros((2, 3)), np.zeros((3, 3)),
                          np.zeros((4, 3)), ch._pb.copy(), np.zeros((3, 3)),

@@ -45,7 +45,8 @@ limit). Time-optimal jerk-limited planning from arbitrary states is exactly what
 in closed form, with a result code for every failure. Cost (``spheresim bench``, section
 ``planning``; the project's loaded 2-core VM): a ruckig calculation ~1-2 µs, a whole
 :class:`HomePath` (two plans and their trajectory objects, whose allocation dominates) ~0.2 ms
-median, once per motion; evaluating it ~6-15 µs a tick.
+median, once per motion; its trajectories are evaluated by the compiled
+:func:`~.rtcore.traj_point` (ruckig's own expressions, well under a microsecond inside the tick).
 
 Soft start
 ----------
