@@ -292,6 +292,12 @@ class ReferenceGuard:
         return self._state
 
     @property
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The compiled law's own arrays ``(params, state, request, output)`` (no copies: for
+        the steady tick, :func:`~.rtcore.tick_core`, which steps them in place)."""
+        return self.params, self._state, self._req, self._out
+
+    @property
     def limited(self) -> np.ndarray:
         """Per axis, whether the last step had to depart from the request."""
         return self._out[3] != 0.0
@@ -368,6 +374,12 @@ class CommandLimiter:
     def counts(self) -> dict[str, int]:
         """How many axis-ticks each limit bound (a snapshot)."""
         return {k: int(n) for k, n in zip(rtcore.LIMITER_COUNTS, self._counts, strict=True)}
+
+    @property
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The compiled law's parameters and counters ``(params, counts)`` (no copies: for the
+        steady tick, :func:`~.rtcore.tick_core`)."""
+        return self.params, self._counts
 
     def reset_counts(self) -> None:
         """Set every counter to zero."""

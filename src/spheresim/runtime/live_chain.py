@@ -324,6 +324,14 @@ class LiveChain:
         """Whether a live reference exists (a sample was accepted since the last resync)."""
         return self._has_cur
 
+    @property
+    def playback_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                       np.ndarray]:
+        """The playback's own arrays ``(state, current segment, queue, queue lengths,
+        reference)`` (:func:`~.rtcore.playback_advance`; no copies, for the steady tick: ask
+        again each tick, the queue's arrays grow after a burst)."""
+        return self._pb, self._cur, self._segs, self._segdt, self._ref
+
     def age(self, t: float) -> float:
         """Time since the last accepted sample arrived (s); inf if none."""
         return math.inf if self.last_arrival_s is None else t - self.last_arrival_s

@@ -337,7 +337,9 @@ class RealTimeLoop:
         self._fbx = np.zeros(9)
         self._vraw = np.zeros(3)
         self._vfast = np.zeros(3)
-        g = self.supervisor.guard._out
+        self._guard_arrays = self.supervisor.guard.arrays
+        self._limiter_arrays = self.supervisor.command_limiter.arrays
+        g = self._guard_arrays[3]
         self._fast_outs = {m: SupervisorOutput(True, g[0], g[1], g[2], m) for m in MODES}
         if self._sim_drive is not None:
             x = self._sim_drive.x  # advanced in place: these views stay the drive's state
@@ -460,22 +462,17 @@ class RealTimeLoop:
         # step, the playback, the controller and the limiter would, wherever the supervisor's
         # program says its state allows and nothing is waiting for the Python step (an e-stop,
         # a command, a resync, a replaced block); it hands anything else back.
-        if (exchanged and self._fast and sup.program[0] != 0.0 and not sup._estop_pending
-                and not sup._commands and sup._pending_start is None
+        if (exchanged and self._fast and sup.program[0] != 0.0 and not sup.requests_pending
                 and chain.epoch == sup.program_epoch and "step" not in sup.__dict__
                 and "step" not in self.ctl.__dict__):
+            fbx = None
             if sd is not None:
                 fbx = sd.x
             elif fb is not None and fb.ok and not fb.status:
-                fbx = self._fbx
-                try:
-                    fbx[0:3] = fb.angles
-                    fbx[3:6] = fb.rates
-                    fbx[6:9] = fb.currents
-                except (TypeError, ValueError):
-                    fbx = None
-            else:
-                fbx = None
+                parts = (fb.angles, fb.rates, fb.currents)
+                if all(type(a) is np.ndarray and a.shape == (3,) for a in parts):
+                    fbx = self._fbx  # (anything else: the step converts it, or refuses it)
+                    fbx[0:3], fbx[3:6], fbx[6:9] = parts
             if fbx is not None:
                 code = self._fast_step(t, fbx)
                 if code >= 0:
@@ -495,21 +492,19 @@ class RealTimeLoop:
 
     def _fast_step(self, t: float, fbx: np.ndarray) -> int:
         """The compiled steady tick on this tick's feedback (:func:`~.rtcore.tick_core`)."""
-        sup, ch, g, lim, ctl = self.supervisor, self.chain, self.supervisor.guard, \
-            self.supervisor.command_limiter, self.ctl
+        sup, ctl = self.supervisor, self.ctl
+        gp, gs, greq, gout = self._guard_arrays
+        cp, counts = self._limiter_arrays
+        pb, cur, segs, segdt, ref = self.chain.playback_arrays
         return rtcore.tick_core(sup.program, sup.home, sup.program_path, sup.program_soft,
-                                sup.trip, fbx, sup._x, g.params, g._state, g._req, g._out,
-                                ch._pb, ch._cur, ch._segs, ch._segdt, ch._ref, ctl.row,
-                                ctl.state, self._vraw, lim.params, lim._counts, self._vfast,
-                                t)
+                                sup.trip, fbx, sup.feedback_buffer, gp, gs, greq, gout, pb,
+                                cur, segs, segdt, ref, ctl.row, ctl.state, self._vraw, cp,
+                                counts, self._vfast, t)
 
     def _fast_out(self, t: float, mode: str) -> SupervisorOutput:
         """Bring the supervisor's bookkeeping to where its step would have left it; the
         tick's output (one per mode, made once: its arrays are the guard's own buffers)."""
-        sup = self.supervisor
-        sup.t = sup._fb_t = t
-        sup._tracking_ok = True
-        sup.mode = mode
+        self.supervisor.steady_done(t, mode)
         return self._fast_outs[mode]
 
     def _fast_send(self, t: float, code: int, fb) -> None:
@@ -518,12 +513,11 @@ class RealTimeLoop:
         sup = self.supervisor
         out = self._fast_out(t, MODES[code])
         port = self.port
-        if port is not None and port._replies:
+        if port is not None:
             port.step_done(sup.state)
         v = self._vfast
         try:
-            # (estop() queues its reason before it sets the flag: the queue is enough here)
-            if sup._estop_pending:
+            if sup.estop_requested:
                 v = self._zeros
                 self.drive.brake()
             elif self._sim_drive is not None:
@@ -814,29 +808,23 @@ class RealTimeLoop:
         for tp in (0.5 * path.brake_s, path.brake_s + 0.5 * path.return_s):
             path.evaluate(tp)
         for v0 in (np.zeros(3), v1):
-            soft = SoftStart(0.0, q1, np.zeros(3), rate_budget=sup._soft_rate,
-                             accel_budget=sup._soft_accel, anchor_rate=v0,
+            soft = SoftStart(0.0, q1, np.zeros(3), rate_budget=sup.shaping_limits.rate_rad_s,
+                             accel_budget=sup.shaping_limits.accel_rad_s2, anchor_rate=v0,
                              brake=sup.brake_limits)
             soft.blend(0.5 * soft.brake_s, q1, v1, v1)
         # The steady tick, on copies (compiling it takes seconds without numba's cache), with
         # a path and a soft start as the run's will be.
-        g, lim, ch = sup.guard, sup.command_limiter, self.chain
-        prog = sup.program.copy()
-        prog[rtcore.PR_KIND] = rtcore.K_PARKED
-        rtcore.tick_core(prog, np.zeros(3), sup._no_path, sup._no_soft, sup.trip, np.zeros(9),
-                         np.zeros(9), g.params, np.zeros((2, 3)), np.zeros((3, 3)),
-                         np.zeros((4, 3)), ch._pb.copy(), np.zeros((3, 3)),
-                         np.zeros_like(ch._segs), np.zeros_like(ch._segdt), np.zeros((3, 3)),
-                         self.ctl.row, np.zeros_like(self.ctl.state), np.zeros(3), lim.params,
-                         np.zeros_like(lim._counts), np.zeros(3), 0.0)
-        prog[rtcore.PR_KIND] = rtcore.K_PATH
         assert path.packed is not None and soft.packed is not None, "ruckig's plans pack"
-        rtcore.tick_core(prog, np.zeros(3), path.packed, soft.packed, sup.trip, np.zeros(9),
-                         np.zeros(9), g.params, np.zeros((2, 3)), np.zeros((3, 3)),
-                         np.zeros((4, 3)), ch._pb.copy(), np.zeros((3, 3)),
-                         np.zeros_like(ch._segs), np.zeros_like(ch._segdt), np.zeros((3, 3)),
-                         self.ctl.row, np.zeros_like(self.ctl.state), np.zeros(3), lim.params,
-                         np.zeros_like(lim._counts), np.zeros(3), 0.0)
+        prog = sup.program.copy()
+        for kind, hp, sp in ((rtcore.K_PARKED, sup.program_path, sup.program_soft),
+                             (rtcore.K_PATH, path.packed, soft.packed)):
+            prog[rtcore.PR_KIND] = kind
+            arrays = [a.copy() for a in (*self._guard_arrays, *self.chain.playback_arrays,
+                                         *self._limiter_arrays)]
+            gp, gs, greq, gout, pb, cur, segs, segdt, live, cp, counts = arrays
+            rtcore.tick_core(prog, np.zeros(3), hp, sp, sup.trip, np.zeros(9), np.zeros(9), gp,
+                             gs, greq, gout, pb, cur, segs, segdt, live, self.ctl.row,
+                             self.ctl.state.copy(), np.zeros(3), cp, counts, np.zeros(3), 0.0)
 
     def run(self, duration_s: float | None = None, *, max_end_s: float = 600.0) -> RunReport:
         """Run until ``duration_s`` (s of loop time; None: until ``quit``), then park.

@@ -351,6 +351,19 @@ class Supervisor:
         self._estop_flag.set()
 
     @property
+    def requests_pending(self) -> bool:
+        """An e-stop, a command or a start waits for the next step (the steady tick then
+        leaves the tick to the step)."""
+        return bool(self._estop_pending or self._commands or self._pending_start is not None)
+
+    def steady_done(self, t: float, mode: str) -> None:
+        """Bookkeeping after a steady tick (:func:`~.rtcore.tick_core`) flew ``mode`` at ``t``:
+        where the step would have left it (time, feedback time, tracking within bounds)."""
+        self.t = self._fb_t = t
+        self._tracking_ok = True
+        self.mode = mode
+
+    @property
     def estop_requested(self) -> bool:
         """An e-stop has been requested and not yet processed (or the state is ``estop``)."""
         return self._estop_flag.is_set() or self.state == "estop"
