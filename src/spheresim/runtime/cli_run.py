@@ -73,6 +73,8 @@ RUN_REPORT_MEANING: dict[str, str] = {
                    "not moving), samples (count), note (the rows used, or why it is null)",
     "realtime": "what the loop's thread ran with: gc (frozen and disabled or on), affinity "
                 "(loop_cpus, helper_cpus, or why not), sched (policy and why)",
+    "intake_us": "p50, p99, max of the per-tick work after the command (the requests to the "
+                 "front-end worker), us; tick_us is the tick up to its command",
     "steady_ticks": "ticks flown by the compiled steady tick (the others ran the supervisor's "
                     "Python step): total and by reference mode (count)",
     "floor": "an empty busy-waiting paced loop just before and after the run: ticks, missed "

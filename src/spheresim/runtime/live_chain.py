@@ -316,6 +316,11 @@ class LiveChain:
         #: A :class:`~spheresim.runtime.front_worker.FrontWorker` running the cueing and IK,
         #: or None to run them here (tests, the fake clock).
         self.worker: FrontWorker | None = None
+        #: Hold the requests to the worker until :meth:`send_requests` (the real-time loop sends
+        #: them after the tick's command: the write wakes the worker's process, which cost the
+        #: tick ~40 µs here, measured); False: sent at once.
+        self.defer_requests = False
+        self._outbox: deque = deque()
         self._worker_failed = False
         self._pending: deque = deque()
 
@@ -410,12 +415,27 @@ class LiveChain:
         self._dts_added += 1
         if self.worker is not None:
             # The costly cueing and IK run in the worker; collect() shapes its answer.
-            self.worker.step(self.epoch, sample, dt)
+            if self.defer_requests:
+                self._outbox.append((self.worker.step, (self.epoch, sample, dt)))
+            else:
+                self.worker.step(self.epoch, sample, dt)
             self._pending.append(dt)
             return False
         _, q_t = self.front.target(sample, dt)
         self._queue_segment(q_t, dt)
         return False
+
+    @property
+    def requests_waiting(self) -> bool:
+        """Requests to the worker held for :meth:`send_requests`."""
+        return bool(self._outbox)
+
+    def send_requests(self) -> None:
+        """Send the requests held for the worker (``defer_requests``), in order."""
+        out = self._outbox
+        while out:
+            send, args = out.popleft()
+            send(*args)
 
     def collect(self) -> int:
         """Shape and queue the joint targets the worker has answered since the last call (call
@@ -461,7 +481,11 @@ class LiveChain:
         self._pb[rtcore.PB_HEAD] = 0.0
         self._pending.clear()
         if self.worker is not None:  # the same reset there, tagged with the new epoch
-            self.worker.reset(self.epoch + 1, self.last_sample, anchor)
+            if self.defer_requests:
+                self._outbox.append((self.worker.reset, (self.epoch + 1, self.last_sample,
+                                                         anchor)))
+            else:
+                self.worker.reset(self.epoch + 1, self.last_sample, anchor)
         # Pre-roll: hold still for one sample interval plus the margin, so the next sample's
         # segment is queued before the playback needs it.
         pb = self._pb

@@ -19,7 +19,8 @@ Files
 -----
 ``PATH`` (CSV, header line, then a row per tick): :data:`COLUMNS`. Angles in rad, rates in
 rad/s, accelerations in rad/s², currents in A, voltages in V (the command after the limits),
-``tick_us`` the tick's compute time. The source columns (:data:`SOURCE_COLUMNS`) are those of
+``tick_us`` the tick's compute time up to its command to the drive. The source columns
+(:data:`SOURCE_COLUMNS`) are those of
 the sample the tick plays, the last accepted one (NaN before the first): its time, attitude in
 degrees, body rates (rad/s, body axes) and body-axis specific force (m/s², NaN when the source
 gives none): what the cue-quality metric of ``spheresim run`` needs of the aircraft

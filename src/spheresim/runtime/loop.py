@@ -4,20 +4,23 @@ supervisor -> controller -> limits -> drive, one tick per period (1 kHz by defau
 Each tick, in this order:
 
 1. the drive: ``tick(t)`` then ``read()`` (angles, rates, currents);
-2. operator commands waiting on the UDP command port;
-3. the source: ``poll(t)``; a sample goes through the :class:`~.live_chain.SampleGate`, then,
-   on the next tick, cueing, inverse kinematics and shaping (:class:`~.live_chain.LiveChain`);
-   between samples the last target is held; the chain's playback gives this tick's live
-   reference;
-4. the supervisor picks the reference (homing, hold-home, soft start, live, hold, parking),
+2. operator commands waiting on the UDP command port; the sample the gate passed on the
+   previous tick goes to cueing, inverse kinematics and shaping (:class:`~.live_chain.LiveChain`;
+   the first two in the front-end worker with a real clock); the source: ``poll(t)``, and a
+   sample goes through the :class:`~.live_chain.SampleGate`; between samples the last target
+   is held; the chain's playback gives this tick's live reference;
+3. the supervisor picks the reference (homing, hold-home, soft start, live, hold, parking),
    passes it through the reference guard, and runs its checks;
-5. the controller (:func:`~spheresim.control.factory.make_controller`, designed for the
+4. the controller (:func:`~spheresim.control.factory.make_controller`, designed for the
    sampled plant at the tick period) gives voltages, the command limiter clips them, and the
-   drive gets them (or its brake when the supervisor is not driving, e.g. in e-stop);
+   drive gets them (or its brake when the supervisor is not driving, e.g. in e-stop) — steps
+   3-4 in the supervisor's steady states as one compiled call (:func:`~.rtcore.tick_core`);
+   ``tick_us`` ends here;
+5. the intake (``intake_us``): the requests to the front-end worker;
 6. the log row is written into the log's preallocated ring (:func:`~.rtcore.write_row`) and
-   the events are queued for the writer thread.
+   sent with the events every 10 ms.
 
-The numeric laws of steps 3-6 (the sample gate's checks, the playback, the measured checks, the
+The numeric laws of steps 2-6 (the sample gate's checks, the playback, the measured checks, the
 reference guard, the command limiter, the log row) are compiled (:mod:`~.rtcore`). With a real
 clock the run freezes and disables the garbage collector, pins the loop and its helpers to
 cores and takes SCHED_FIFO where permitted with sleeping pacing (:mod:`~.rtenv`), and can
@@ -561,8 +564,9 @@ class RealTimeLoop:
         return "hold-home"
 
     def _inputs(self, t: float) -> None:
-        """The tick's inputs: operator commands, the pending sample, the source and the gate,
-        the worker's answers."""
+        """The tick's inputs before its command: operator commands (every ESTOP first), the
+        sample the gate passed on the previous tick, the source and the gate, the worker's
+        answers."""
         sup, chain = self.supervisor, self.chain
         port = self.port
         if port is not None:  # what its reader process forwarded: every ESTOP first
@@ -601,6 +605,7 @@ class RealTimeLoop:
                                 reason="sender_lock_released", detail="reset")
                 except Exception as exc:
                     self._block_error(t, "source", exc)
+
         try:
             raw = self.source.poll(t)
         except Exception as exc:
@@ -624,6 +629,17 @@ class RealTimeLoop:
             chain.collect()
         except Exception as exc:
             self._block_error(t, "live chain", exc)
+
+    def _intake(self, t: float) -> None:
+        """After the tick's command (within the period, outside ``tick_us``): the requests to
+        the front-end worker (their write wakes the worker's process: ~40 µs of the tick
+        here, measured; sent tens of µs later than inside the tick)."""
+        chain = self.chain
+        if chain.requests_waiting:
+            try:
+                chain.send_requests()
+            except Exception as exc:
+                self._block_error(t, "live chain", exc)
 
     def _control(self, t: float, fb) -> None:
         """The Python tick from the playback on: the supervisor's step, the controller, the
@@ -856,6 +872,7 @@ class RealTimeLoop:
                 self._worker = worker
                 worker.start()
                 ch.worker = worker
+                ch.defer_requests = True  # sent after each tick's command (_run)
             if self.command_port_number is not None:
                 self.port = CommandPort(self.command_port_number, self.command,
                                         token=self.command_token)
@@ -900,7 +917,8 @@ class RealTimeLoop:
         tweaks = real and self.realtime_tweaks
         old_switch = sys.getswitchinterval()
         hist = np.zeros(_HIST_BINS, dtype=np.int64)
-        tick_max = 0.0
+        intake_hist = np.zeros(_HIST_BINS, dtype=np.int64)
+        tick_max = intake_max = 0.0
         ticks = 0
         end_at: float | None = None
         watch_since: float | None = None
@@ -936,7 +954,17 @@ class RealTimeLoop:
                         raise
                     except Exception as exc:  # a bug in this module: stop driving, go on
                         self._last_resort(t, exc)
-                    tick_us = (time.perf_counter_ns() - c0) * 1e-3
+                    c1 = time.perf_counter_ns()
+                    tick_us = (c1 - c0) * 1e-3
+                    try:
+                        self._intake(t)
+                    except KeyboardInterrupt:
+                        raise
+                    except Exception as exc:  # a bug in this module: stop driving, go on
+                        self._last_resort(t, exc)
+                    intake_us = (time.perf_counter_ns() - c1) * 1e-3
+                    intake_hist[min(int(intake_us), _HIST_BINS - 1)] += 1
+                    intake_max = max(intake_max, intake_us)
                     ticks += 1
                     hist[min(int(tick_us), _HIST_BINS - 1)] += 1
                     tick_max = max(tick_max, tick_us)
@@ -994,6 +1022,7 @@ class RealTimeLoop:
                 sys.setswitchinterval(old_switch)
                 env.__exit__(None, None, None)
         p50, p99 = _percentiles(hist, ticks)
+        i50, i99 = _percentiles(intake_hist, ticks)
         src_stats = getattr(self.source, "stats", None)
         rejected: dict[str, int] = {}
         received = self._polled
@@ -1028,6 +1057,7 @@ class RealTimeLoop:
                      "gate_resyncs": self.gate.resyncs},
             "source_events_not_logged": self._src_ev_suppressed,
             "drive": self.drive.stats,
+            "intake_us": {"p50": i50, "p99": i99, "max": round(intake_max, 1)},
             "steady_ticks": {"total": self.fast_ticks,
                              **{m: int(n) for m, n in zip(MODES, self._fast_modes, strict=True)
                                 if n}},
