@@ -53,7 +53,8 @@ from ..control.shaping import AxisLimits
 from ..cueing import CUEING_MODES
 from ..model.inverse_kinematics import rotation_defects
 from ..pipeline.front import FrontEnd
-from .rtcore import all_finite, euler_defect, segment_point
+from . import rtcore
+from .rtcore import all_finite, euler_defect
 
 if TYPE_CHECKING:  # front_worker imports this module
     from .front_worker import FrontWorker
@@ -77,9 +78,8 @@ class CheckedSample:
     specific_force_body_m_s2: np.ndarray | None
 
 
-def _segment(dt: float, q0, qd0, qdd) -> tuple[float, np.ndarray]:
-    """A shaped segment as the playback keeps it: ``(dt, [q0, qd0, qdd])`` ((3, 3) array)."""
-    return float(dt), np.array([q0, qd0, qdd], dtype=float)
+#: Segments the playback's queue holds before it grows (a 100-Hz source keeps 1-2 queued).
+_RING = 64
 
 
 class _Reject(Exception):
@@ -98,11 +98,6 @@ def _array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
     if not all_finite(a):
         raise _Reject("non_finite", f"{name} holds NaN/inf")
     return a
-
-
-def _rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
-    c = 0.5 * (float(np.sum(Ra * Rb)) - 1.0)  # trace(Ra^T Rb) = sum of elementwise products
-    return math.acos(min(1.0, max(-1.0, c)))
 
 
 class SampleGate:
@@ -158,16 +153,11 @@ class SampleGate:
             raise _Reject("not_a_sample", f"t_s = {t_raw!r}"[:200]) from None
         if not math.isfinite(t):
             raise _Reject("non_finite", f"t_s = {t}")
-        R = _array("R_nb", R_raw, (3, 3))
-        dev, det = rotation_defects(R)  # the inverse kinematics' own check, compiled
-        if dev > 1e-3 or det < 0.0:
-            raise _Reject("bad_rotation", "R_nb is not a proper rotation")
-        eul = _array("euler_rad", e_raw, (3,))
-        if euler_defect(R, eul) > 1e-3:
-            raise _Reject("euler_mismatch", "euler_rad does not describe R_nb")
-        w = _array("omega_body_rad_s", w_raw, (3,))
-        if np.abs(w).max() > self.max_rate_rad_s:
-            raise _Reject("out_of_range", f"body rate {np.abs(w).max():.3g} rad/s")
+        good = self._parse_good(R_raw, e_raw, w_raw)
+        if good is not None:  # (a sample that fails is checked again, step by step, below)
+            R, eul, w = good
+        else:
+            R, eul, w = self._parse_steps(R_raw, e_raw, w_raw)
         f = None
         if f_raw is not None:
             try:
@@ -180,11 +170,42 @@ class SampleGate:
             raise _Reject("incomplete", "no specific force (the specific-force cueing needs it)")
         return CheckedSample(t, R, eul, w, f)
 
+    def _parse_good(self, R_raw, e_raw, w_raw):
+        """``(R, euler, omega)`` as arrays if they pass every numeric check at once (the
+        compiled :func:`~.rtcore.sample_checks`: one call for the six checks below), else
+        None."""
+        try:
+            R = np.array(R_raw, dtype=float)
+            eul = np.array(e_raw, dtype=float)
+            w = np.array(w_raw, dtype=float)
+        except (TypeError, ValueError):
+            return None
+        if R.shape != (3, 3) or eul.shape != (3,) or w.shape != (3,):
+            return None
+        if not rtcore.sample_checks(R, eul, w, self.max_rate_rad_s):
+            return None
+        return R, eul, w
+
+    def _parse_steps(self, R_raw, e_raw, w_raw):
+        """The checks of :meth:`_parse_good` one by one, raising the first that fails."""
+        R = _array("R_nb", R_raw, (3, 3))
+        dev, det = rotation_defects(R)  # the inverse kinematics' own check, compiled
+        if dev > 1e-3 or det < 0.0:
+            raise _Reject("bad_rotation", "R_nb is not a proper rotation")
+        eul = _array("euler_rad", e_raw, (3,))
+        if euler_defect(R, eul) > 1e-3:
+            raise _Reject("euler_mismatch", "euler_rad does not describe R_nb")
+        w = _array("omega_body_rad_s", w_raw, (3,))
+        w_max = rtcore.abs_max(w)
+        if w_max > self.max_rate_rad_s:
+            raise _Reject("out_of_range", f"body rate {w_max:.3g} rad/s")
+        return R, eul, w
+
     def _against(self, ref: CheckedSample, c: CheckedSample) -> None:
         if c.t_s <= ref.t_s:
             raise _Reject("duplicate" if c.t_s == ref.t_s else "out_of_order",
                           f"t_s = {c.t_s:.6g} after {ref.t_s:.6g}")
-        ang = _rotation_angle(ref.R_nb, c.R_nb)
+        ang = rtcore.rotation_angle(ref.R_nb, c.R_nb)
         allow = self.max_jump_rad + self.max_rate_rad_s * (c.t_s - ref.t_s)
         if ang > allow:
             raise _Reject("attitude_jump", f"{math.degrees(ang):.1f} deg in "
@@ -275,28 +296,46 @@ class LiveChain:
         self._speed_tc = float(speed_time_constant_s)
         self.epoch = 0
         self.last_sample: CheckedSample | None = None
-        self.last_arrival_s: float | None = None
         self.q_target = np.full(3, np.nan)
-        self.speed = 1.0
-        # Segments (dt, (3, 3) array of start angle, start rate, acceleration), the one played
-        # and the ones queued after it.
-        self._queue: deque = deque()
-        self._cur: tuple[float, np.ndarray] | None = None
+        # The playback (rtcore.playback_advance): its state, the current segment (start angle,
+        # start rate, acceleration) and the queue after it, a ring of preallocated segments
+        # (grown, outside the tick's compiled code, if a burst ever fills it).
+        self._pb = np.zeros(len(rtcore.PLAYBACK_FIELDS))
+        self._pb[rtcore.PB_TPREV] = np.nan
+        self._pb[rtcore.PB_ARRIVAL] = np.nan
+        self._pb[rtcore.PB_SPEED] = 1.0
+        self._cur = np.zeros((3, 3))
+        self._segs = np.zeros((_RING, 3, 3))
+        self._segdt = np.zeros(_RING)
+        self._has_cur = False
         self._ref = np.zeros((3, 3))
-        self._tau = 0.0
-        self._t_prev: float | None = None
         self._dts: deque = deque(maxlen=15)
+        self._dts_added = 0  # intervals appended so far (the median is kept until the next)
+        self._nominal: tuple | None = None
         self.hold_steps = 0
         #: A :class:`~spheresim.runtime.front_worker.FrontWorker` running the cueing and IK,
         #: or None to run them here (tests, the fake clock).
         self.worker: FrontWorker | None = None
+        #: Hold the requests to the worker until :meth:`send_requests` (the real-time loop sends
+        #: them after the tick's command: the write wakes the worker's process, which cost the
+        #: tick ~40 µs here, measured); False: sent at once.
+        self.defer_requests = False
+        self._outbox: deque = deque()
         self._worker_failed = False
         self._pending: deque = deque()
 
     @property
     def has_target(self) -> bool:
         """Whether a live reference exists (a sample was accepted since the last resync)."""
-        return self._cur is not None
+        return self._has_cur
+
+    @property
+    def playback_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                       np.ndarray]:
+        """The playback's own arrays ``(state, current segment, queue, queue lengths,
+        reference)`` (:func:`~.rtcore.playback_advance`; no copies, for the steady tick: ask
+        again each tick, the queue's arrays grow after a burst)."""
+        return self._pb, self._cur, self._segs, self._segdt, self._ref
 
     def age(self, t: float) -> float:
         """Time since the last accepted sample arrived (s); inf if none."""
@@ -305,15 +344,59 @@ class LiveChain:
     @property
     def nominal_dt(self) -> float:
         """The source's typical sample interval (s): the median of the recent ones."""
-        if not self._dts:
-            return 0.01
-        return min(0.05, max(1e-3, float(np.median(self._dts))))
+        if self._nominal is None or self._nominal[0] != self._dts_added:
+            m = 0.01 if not self._dts else min(0.05, max(1e-3, float(np.median(self._dts))))
+            self._nominal = (self._dts_added, m)  # until the next interval arrives
+        return self._nominal[1]
 
     def backlog(self) -> float:
         """Playback time queued ahead of the current point (s)."""
-        if self._cur is None:
+        if not self._has_cur:
             return 0.0
-        return (self._cur[0] - self._tau) + sum(seg[0] for seg in self._queue)
+        pb, K = self._pb, self._segdt.shape[0]
+        head, n = int(pb[rtcore.PB_HEAD]), int(pb[rtcore.PB_COUNT])
+        return (float(pb[rtcore.PB_CURDT]) - float(pb[rtcore.PB_TAU])) + \
+            sum(float(self._segdt[(head + k) % K]) for k in range(n))
+
+    @property
+    def speed(self) -> float:
+        """Current playback speed."""
+        return float(self._pb[rtcore.PB_SPEED])
+
+    @speed.setter
+    def speed(self, value: float) -> None:
+        self._pb[rtcore.PB_SPEED] = value
+
+    @property
+    def last_arrival_s(self) -> float | None:
+        """Loop time of the last accepted sample (None before the first)."""
+        a = float(self._pb[rtcore.PB_ARRIVAL])
+        return None if math.isnan(a) else a
+
+    @last_arrival_s.setter
+    def last_arrival_s(self, value: float | None) -> None:
+        self._pb[rtcore.PB_ARRIVAL] = math.nan if value is None else value
+
+    def _slot(self) -> int:
+        """The ring slot after the queued segments (the ring grows if a burst filled it)."""
+        pb = self._pb
+        K = self._segdt.shape[0]
+        n = int(pb[rtcore.PB_COUNT])
+        if n == K:  # full (a burst): twice the ring, in order from slot 0
+            order = [(int(pb[rtcore.PB_HEAD]) + k) % K for k in range(n)]
+            self._segs = np.concatenate([self._segs[order], np.zeros((K, 3, 3))])
+            self._segdt = np.concatenate([self._segdt[order], np.zeros(K)])
+            pb[rtcore.PB_HEAD] = 0.0
+            K *= 2
+        return (int(pb[rtcore.PB_HEAD]) + n) % K
+
+    def _push(self, dt: float, q0, qd0, qdd) -> None:
+        """Queue a segment ``(dt, q0, qd0, qdd)`` after the others."""
+        k = self._slot()
+        self._segdt[k] = float(dt)
+        seg = self._segs[k]
+        seg[0], seg[1], seg[2] = q0, qd0, qdd
+        self._pb[rtcore.PB_COUNT] += 1.0
 
     # -- input -----------------------------------------------------------------------------------
     def accept(self, sample: CheckedSample, t: float, anchor_q: np.ndarray, *,
@@ -322,21 +405,37 @@ class LiveChain:
         resynchronised (new epoch) on it, with the inverse kinematics nearest ``anchor_q``."""
         last, arrival = self.last_sample, self.last_arrival_s
         self.last_sample, self.last_arrival_s = sample, t
-        if (new_stream or last is None or arrival is None or self._cur is None
+        if (new_stream or last is None or arrival is None or not self._has_cur
                 or not (0.0 < sample.t_s - last.t_s <= self.max_gap_s)
                 or t - arrival > self.max_gap_s):
             self.resync(anchor_q)
             return True
         dt = sample.t_s - last.t_s
         self._dts.append(dt)
+        self._dts_added += 1
         if self.worker is not None:
             # The costly cueing and IK run in the worker; collect() shapes its answer.
-            self.worker.step(self.epoch, sample, dt)
+            if self.defer_requests:
+                self._outbox.append((self.worker.step, (self.epoch, sample, dt)))
+            else:
+                self.worker.step(self.epoch, sample, dt)
             self._pending.append(dt)
             return False
         _, q_t = self.front.target(sample, dt)
         self._queue_segment(q_t, dt)
         return False
+
+    @property
+    def requests_waiting(self) -> bool:
+        """Requests to the worker held for :meth:`send_requests`."""
+        return bool(self._outbox)
+
+    def send_requests(self) -> None:
+        """Send the requests held for the worker (``defer_requests``), in order."""
+        out = self._outbox
+        while out:
+            send, args = out.popleft()
+            send(*args)
 
     def collect(self) -> int:
         """Shape and queue the joint targets the worker has answered since the last call (call
@@ -364,7 +463,10 @@ class LiveChain:
 
     def _queue_segment(self, q_t: np.ndarray, dt: float) -> None:
         backlog = self.backlog()
-        self._queue.append(_segment(*self.front.shape(q_t, dt)))
+        k = self._slot()
+        self.front.shape_into(q_t, dt, self._segs[k])
+        self._segdt[k] = float(dt)
+        self._pb[rtcore.PB_COUNT] += 1.0
         self.q_target = q_t
         self.speed = min(1.1, max(0.9, 1.0 + (backlog - self.margin_s) / self._speed_tc))
 
@@ -375,15 +477,25 @@ class LiveChain:
         anchor = np.asarray(anchor_q, dtype=float)
         q_t = self.front.reset(self.last_sample, q_anchor=anchor).q_target
         self.q_target = q_t
-        self._queue.clear()
+        self._pb[rtcore.PB_COUNT] = 0.0
+        self._pb[rtcore.PB_HEAD] = 0.0
         self._pending.clear()
         if self.worker is not None:  # the same reset there, tagged with the new epoch
-            self.worker.reset(self.epoch + 1, self.last_sample, anchor)
+            if self.defer_requests:
+                self._outbox.append((self.worker.reset, (self.epoch + 1, self.last_sample,
+                                                         anchor)))
+            else:
+                self.worker.reset(self.epoch + 1, self.last_sample, anchor)
         # Pre-roll: hold still for one sample interval plus the margin, so the next sample's
         # segment is queued before the playback needs it.
-        self._cur = _segment(self.nominal_dt + self.margin_s, q_t, np.zeros(3), np.zeros(3))
-        self._tau = 0.0
-        self.speed = 1.0
+        pb = self._pb
+        pb[rtcore.PB_CURDT] = float(self.nominal_dt + self.margin_s)
+        self._cur[0] = q_t
+        self._cur[1:] = 0.0
+        pb[rtcore.PB_TAU] = 0.0
+        pb[rtcore.PB_SPEED] = 1.0
+        pb[rtcore.PB_HAS] = 1.0
+        self._has_cur = True
         self.epoch += 1
 
     # -- output ----------------------------------------------------------------------------------
@@ -396,22 +508,15 @@ class LiveChain:
     def reference_into(self, t: float) -> np.ndarray:
         """:meth:`reference` into the chain's own (3, 3) buffer (rows angle, rate,
         acceleration), valid until the next call: for the tick."""
-        if self._cur is None:
+        if not self._has_cur:
             raise RuntimeError("LiveChain.reference before any sample")
-        dtl = 0.0 if self._t_prev is None else max(0.0, t - self._t_prev)
-        self._t_prev = t
-        r = self.speed
-        self._tau += r * dtl
-        while self._tau >= self._cur[0] - 1e-9:
-            self._tau = max(0.0, self._tau - self._cur[0])
-            if self._queue:
-                self._cur = self._queue.popleft()
-            else:  # starved: hold the last target, braking onto it within the shaping limits
-                self._cur = _segment(*self.front.hold(self.nominal_dt))
-                self.hold_steps += 1
-        segment_point(self._cur[1], self._tau, r, self._ref)
+        while rtcore.playback_advance(self._pb, self._cur, self._segs, self._segdt, t,
+                                      self._ref):
+            # starved: hold the last target, braking onto it within the shaping limits
+            self._push(*self.front.hold(self.nominal_dt))
+            self.hold_steps += 1
         return self._ref
 
     def restart_playback_clock(self, t: float) -> None:
         """Make the next :meth:`reference` call advance from ``t`` (after a pause)."""
-        self._t_prev = t
+        self._pb[rtcore.PB_TPREV] = t

@@ -4,20 +4,23 @@ supervisor -> controller -> limits -> drive, one tick per period (1 kHz by defau
 Each tick, in this order:
 
 1. the drive: ``tick(t)`` then ``read()`` (angles, rates, currents);
-2. operator commands waiting on the UDP command port;
-3. the source: ``poll(t)``; a sample goes through the :class:`~.live_chain.SampleGate`, then,
-   on the next tick, cueing, inverse kinematics and shaping (:class:`~.live_chain.LiveChain`);
-   between samples the last target is held; the chain's playback gives this tick's live
-   reference;
-4. the supervisor picks the reference (homing, hold-home, soft start, live, hold, parking),
+2. operator commands waiting on the UDP command port; the sample the gate passed on the
+   previous tick goes to cueing, inverse kinematics and shaping (:class:`~.live_chain.LiveChain`;
+   the first two in the front-end worker with a real clock); the source: ``poll(t)``, and a
+   sample goes through the :class:`~.live_chain.SampleGate`; between samples the last target
+   is held; the chain's playback gives this tick's live reference;
+3. the supervisor picks the reference (homing, hold-home, soft start, live, hold, parking),
    passes it through the reference guard, and runs its checks;
-5. the controller (:func:`~spheresim.control.factory.make_controller`, designed for the
+4. the controller (:func:`~spheresim.control.factory.make_controller`, designed for the
    sampled plant at the tick period) gives voltages, the command limiter clips them, and the
-   drive gets them (or its brake when the supervisor is not driving, e.g. in e-stop);
+   drive gets them (or its brake when the supervisor is not driving, e.g. in e-stop) — steps
+   3-4 in the supervisor's steady states as one compiled call (:func:`~.rtcore.tick_core`);
+   ``tick_us`` ends here;
+5. the intake (``intake_us``): the requests to the front-end worker;
 6. the log row is written into the log's preallocated ring (:func:`~.rtcore.write_row`) and
-   the events are queued for the writer thread.
+   sent with the events every 10 ms.
 
-The numeric laws of steps 3-6 (the sample gate's checks, the playback, the measured checks, the
+The numeric laws of steps 2-6 (the sample gate's checks, the playback, the measured checks, the
 reference guard, the command limiter, the log row) are compiled (:mod:`~.rtcore`). With a real
 clock the run freezes and disables the garbage collector, pins the loop and its helpers to
 cores and takes SCHED_FIFO where permitted with sleeping pacing (:mod:`~.rtenv`), and can
@@ -50,7 +53,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..control.base import Reference
-from ..control.compiled import CompiledController
+from ..control.compiled import CompiledController, ControllerBlock
 from ..control.factory import CONTROLLERS, make_controller
 from ..errors import InputError
 from ..model.machine import Machine, load_machine
@@ -61,6 +64,7 @@ from .commands import CommandPort, KeyboardCommands, check_token, new_token
 from .drives import Drive, DriveFeedback, SimDrive
 from .live_chain import CUEING_MODES, LiveChain, SampleGate
 from .log import COLUMNS, ROW_GROUPS, ROW_WIDTH, SOURCE_COLUMNS, RunLog, SourceFields, decode_rows
+from .paths import HomePath, SoftStart
 from .rtenv import RealTimeEnvironment, sleeping_pacing
 from .states import MODES, STATES
 from .supervisor import Supervisor, SupervisorConfig, SupervisorOutput
@@ -206,6 +210,10 @@ class RealTimeLoop:
     compiled_controller : bool
         Run the controller as :class:`~spheresim.control.compiled.CompiledController` (the same law,
         compiled; default) instead of the Python block.
+    fast_tick : bool
+        Fly the supervisor's steady states (homing, parking, holding home, engaged: soft start,
+        live, hold) with one compiled call a tick (:func:`~.rtcore.tick_core`; default), the
+        Python step wherever anything else happens; False: the Python step on every tick.
     front_worker : bool or None
         Run the cueing and inverse kinematics in a worker process one sample ahead
         (:mod:`~spheresim.runtime.front_worker`), so no tick carries them. None (default): with
@@ -222,7 +230,8 @@ class RealTimeLoop:
                  compiled_controller: bool = True, machine_spec: str | None = None,
                  command_token: str | None = None, announce=None,
                  front_worker: bool | None = None, affinity: str = "auto",
-                 sched: str = "auto", floor_s: float | None = None) -> None:
+                 sched: str = "auto", floor_s: float | None = None,
+                 fast_tick: bool = True) -> None:
         if not hasattr(source, "poll"):
             raise InputError(f"source: expected a live source with poll(now_s), got "
                              f"{type(source).__name__}")
@@ -319,6 +328,25 @@ class RealTimeLoop:
         self._fb_last: DriveFeedback | None = None
         self._started = False
         self._standstill_report: dict | None = None
+        # The steady tick (rtcore.tick_core): on unless asked off (``fast_tick=False``: the
+        # Python step on every tick, the reference the tests compare it with).
+        self._fast = bool(fast_tick) and isinstance(self.ctl, ControllerBlock)
+        #: The drive when it is the simulated drive itself (not a subclass): advanced in place,
+        #: read by the steady tick without a DriveFeedback.
+        self._sim_drive = self.drive if type(self.drive) is SimDrive else None
+        #: Ticks the steady tick flew (the others ran the Python step).
+        self.fast_ticks = 0
+        self._fast_modes = np.zeros(len(MODES), dtype=np.int64)
+        self._fbx = np.zeros(9)
+        self._vraw = np.zeros(3)
+        self._vfast = np.zeros(3)
+        self._guard_arrays = self.supervisor.guard.arrays
+        self._limiter_arrays = self.supervisor.command_limiter.arrays
+        g = self._guard_arrays[3]
+        self._fast_outs = {m: SupervisorOutput(True, g[0], g[1], g[2], m) for m in MODES}
+        if self._sim_drive is not None:
+            x = self._sim_drive.x  # advanced in place: these views stay the drive's state
+            self._fb_sim = DriveFeedback(x[0:3], x[3:6], x[6:9], 0.0, True)
 
     # -- operator commands -----------------------------------------------------------------------
     def command(self, command: str, reason: str = "api") -> str:
@@ -380,6 +408,8 @@ class RealTimeLoop:
         if not evs:
             return
         try:
+            if evs[-1] is self._seen_event:  # nothing new (most ticks): no snapshot
+                return
             snapshot = list(evs)
         except Exception:
             return
@@ -418,13 +448,126 @@ class RealTimeLoop:
     def _tick(self, t: float) -> None:
         sup, chain, drive = self.supervisor, self.chain, self.drive
         fb = None
+        sd = self._sim_drive  # the simulated drive itself: read only where the Python step runs
+        sim = sd is not None
+        exchanged = False
         try:
             drive.tick(t)
-            fb = drive.read()
+            if not sim:
+                fb = drive.read()
+            exchanged = True
         except Exception as exc:
             self._exceptions["drive"] = self._exceptions.get("drive", 0) + 1
             self._event(t, "exception", block="drive", error=repr(exc)[:300])
             sup.estop(f"drive failed: {exc!r}"[:200])
+        self._inputs(t)
+        # The steady tick: one compiled call (rtcore.tick_core) does what the supervisor's
+        # step, the playback, the controller and the limiter would, wherever the supervisor's
+        # program says its state allows and nothing is waiting for the Python step (an e-stop,
+        # a command, a resync, a replaced block); it hands anything else back.
+        if (exchanged and self._fast and sup.program[0] != 0.0 and not sup.requests_pending
+                and chain.epoch == sup.program_epoch and "step" not in sup.__dict__
+                and "step" not in self.ctl.__dict__):
+            fbx = None
+            if sd is not None:
+                fbx = sd.x
+            elif fb is not None and fb.ok and not fb.status:
+                parts = (fb.angles, fb.rates, fb.currents)
+                if all(type(a) is np.ndarray and a.shape == (3,) for a in parts):
+                    fbx = self._fbx  # (anything else: the step converts it, or refuses it)
+                    fbx[0:3], fbx[3:6], fbx[6:9] = parts
+            if fbx is not None:
+                code = self._fast_step(t, fbx)
+                if code >= 0:
+                    self._fast_send(t, code, fb)
+                    return
+                if code != rtcore.TICK_PYTHON:
+                    self._fast_bad_command(t, code, fb)
+                    return
+        if sim and fb is None and exchanged:
+            try:
+                fb = drive.read()
+            except Exception as exc:
+                self._exceptions["drive"] = self._exceptions.get("drive", 0) + 1
+                self._event(t, "exception", block="drive", error=repr(exc)[:300])
+                sup.estop(f"drive failed: {exc!r}"[:200])
+        self._control(t, fb)
+
+    def _fast_step(self, t: float, fbx: np.ndarray) -> int:
+        """The compiled steady tick on this tick's feedback (:func:`~.rtcore.tick_core`)."""
+        sup, ctl = self.supervisor, self.ctl
+        gp, gs, greq, gout = self._guard_arrays
+        cp, counts = self._limiter_arrays
+        pb, cur, segs, segdt, ref = self.chain.playback_arrays
+        return rtcore.tick_core(sup.program, sup.home, sup.program_path, sup.program_soft,
+                                sup.trip, fbx, sup.feedback_buffer, gp, gs, greq, gout, pb,
+                                cur, segs, segdt, ref, ctl.row, ctl.state, self._vraw, cp,
+                                counts, self._vfast, t)
+
+    def _fast_out(self, t: float, mode: str) -> SupervisorOutput:
+        """Bring the supervisor's bookkeeping to where its step would have left it; the
+        tick's output (one per mode, made once: its arrays are the guard's own buffers)."""
+        self.supervisor.steady_done(t, mode)
+        return self._fast_outs[mode]
+
+    def _fast_send(self, t: float, code: int, fb) -> None:
+        """The steady tick's end: the replies, then its command to the drive, unless an
+        e-stop has been asked for meanwhile (then the drive brakes, as in the Python tick)."""
+        sup = self.supervisor
+        out = self._fast_out(t, MODES[code])
+        port = self.port
+        if port is not None:
+            port.step_done(sup.state)
+        v = self._vfast
+        try:
+            if sup.estop_requested:
+                v = self._zeros
+                self.drive.brake()
+            elif self._sim_drive is not None:
+                self._sim_drive.write_limited(v)
+            else:
+                self.drive.write(v)
+        except Exception as exc:
+            self._exceptions["drive"] = self._exceptions.get("drive", 0) + 1
+            self._event(t, "exception", block="drive", error=repr(exc)[:300])
+            sup.estop(f"drive write failed: {exc!r}"[:200])
+        self._v_last[:] = v
+        self._out_last = out
+        self._fb_last = fb if fb is not None else self._fb_sim
+        self.fast_ticks += 1
+        self._fast_modes[code] += 1
+
+    def _fast_bad_command(self, t: float, code: int, fb) -> None:
+        """The steady tick's controller gave a non-finite command: the Python tick's handling
+        of a controller failure from there on (the guard and the controller have stepped)."""
+        sup = self.supervisor
+        out = self._fast_out(t, self._program_mode())
+        if self.port is not None:
+            self.port.step_done(sup.state)
+        v_raw = self._v_last.copy()
+        self._block_error(t, "controller", FloatingPointError(
+            f"non-finite command {self._vraw.tolist()}"))
+        if fb is None:
+            fb = self.drive.read()
+        self._send(t, out, v_raw, fb)
+
+    def _program_mode(self) -> str:
+        """The reference mode the supervisor's program flies (the steady tick's choice)."""
+        p = self.supervisor.program
+        kind = int(p[rtcore.PR_KIND])
+        if kind == rtcore.K_PATH:
+            return MODES[int(p[rtcore.PR_MODE])]
+        if kind == rtcore.K_ENGAGED:
+            if p[rtcore.PR_SOFT] != 0.0:
+                return "soft-start"
+            return "hold" if p[rtcore.PR_HOLDING] != 0.0 else "live"
+        return "hold-home"
+
+    def _inputs(self, t: float) -> None:
+        """The tick's inputs before its command: operator commands (every ESTOP first), the
+        sample the gate passed on the previous tick, the source and the gate, the worker's
+        answers."""
+        sup, chain = self.supervisor, self.chain
         port = self.port
         if port is not None:  # what its reader process forwarded: every ESTOP first
             try:
@@ -462,6 +605,7 @@ class RealTimeLoop:
                                 reason="sender_lock_released", detail="reset")
                 except Exception as exc:
                     self._block_error(t, "source", exc)
+
         try:
             raw = self.source.poll(t)
         except Exception as exc:
@@ -485,6 +629,23 @@ class RealTimeLoop:
             chain.collect()
         except Exception as exc:
             self._block_error(t, "live chain", exc)
+
+    def _intake(self, t: float) -> None:
+        """After the tick's command (within the period, outside ``tick_us``): the requests to
+        the front-end worker (their write wakes the worker's process: ~40 µs of the tick
+        here, measured; sent tens of µs later than inside the tick)."""
+        chain = self.chain
+        if chain.requests_waiting:
+            try:
+                chain.send_requests()
+            except Exception as exc:
+                self._block_error(t, "live chain", exc)
+
+    def _control(self, t: float, fb) -> None:
+        """The Python tick from the playback on: the supervisor's step, the controller, the
+        limiter and the drive."""
+        sup, chain = self.supervisor, self.chain
+        port = self.port
         live = None
         if chain.has_target:
             try:
@@ -526,6 +687,11 @@ class RealTimeLoop:
                 # zero volts on a moving ring would be a current (torque) jolt.
                 v_raw = self._v_last.copy()
                 self._block_error(t, "controller", exc)
+        self._send(t, out, v_raw, fb)
+
+    def _send(self, t: float, out: SupervisorOutput | None, v_raw: np.ndarray, fb) -> None:
+        """The command through the limiter to the drive (or the brake)."""
+        sup, drive = self.supervisor, self.drive
         try:
             v = sup.limit_command(v_raw, out) if out is not None else self._zeros
         except Exception as exc:
@@ -638,7 +804,43 @@ class RealTimeLoop:
         rtcore.all_finite(np.zeros(3))  # the sample gate's laws (1-D and 2-D arrays)
         rtcore.all_finite(np.eye(3))
         rtcore.euler_defect(np.eye(3), np.zeros(3))
+        rtcore.rotation_angle(np.eye(3), np.eye(3))
+        rtcore.abs_max(np.zeros(3))
+        rtcore.sample_checks(np.eye(3), np.zeros(3), np.zeros(3), 1.0)
         self._row(0.0, 0.0)
+        # The front half's reset (a resynchronisation runs it in the tick): its first call
+        # took ~10 ms here (first calls of its laws); on a level, resting sample, then undone
+        # by the run's own first reset.
+        from .live_chain import CheckedSample
+
+        level = CheckedSample(0.0, np.eye(3), np.zeros(3), np.zeros(3),
+                              np.array([0.0, 0.0, -9.80665]))
+        self.chain.front.reset(level, q_anchor=np.zeros(3))
+        self.chain.front.hold(self.h)
+        # The paths' planners and compiled evaluations (a moving start: both phases, both
+        # blends), whose first calls would otherwise load or compile inside a tick.
+        q1, v1 = np.full(3, 0.1), np.full(3, 0.05)
+        path = HomePath(0.0, q1, v1, np.zeros(3), brake=sup.brake_limits, move=sup.home_limits)
+        for tp in (0.5 * path.brake_s, path.brake_s + 0.5 * path.return_s):
+            path.evaluate(tp)
+        for v0 in (np.zeros(3), v1):
+            soft = SoftStart(0.0, q1, np.zeros(3), rate_budget=sup.shaping_limits.rate_rad_s,
+                             accel_budget=sup.shaping_limits.accel_rad_s2, anchor_rate=v0,
+                             brake=sup.brake_limits)
+            soft.blend(0.5 * soft.brake_s, q1, v1, v1)
+        # The steady tick, on copies (compiling it takes seconds without numba's cache), with
+        # a path and a soft start as the run's will be.
+        assert path.packed is not None and soft.packed is not None, "ruckig's plans pack"
+        prog = sup.program.copy()
+        for kind, hp, sp in ((rtcore.K_PARKED, sup.program_path, sup.program_soft),
+                             (rtcore.K_PATH, path.packed, soft.packed)):
+            prog[rtcore.PR_KIND] = kind
+            arrays = [a.copy() for a in (*self._guard_arrays, *self.chain.playback_arrays,
+                                         *self._limiter_arrays)]
+            gp, gs, greq, gout, pb, cur, segs, segdt, live, cp, counts = arrays
+            rtcore.tick_core(prog, np.zeros(3), hp, sp, sup.trip, np.zeros(9), np.zeros(9), gp,
+                             gs, greq, gout, pb, cur, segs, segdt, live, self.ctl.row,
+                             self.ctl.state.copy(), np.zeros(3), cp, counts, np.zeros(3), 0.0)
 
     def run(self, duration_s: float | None = None, *, max_end_s: float = 600.0) -> RunReport:
         """Run until ``duration_s`` (s of loop time; None: until ``quit``), then park.
@@ -655,7 +857,7 @@ class RealTimeLoop:
         self._started = True
         self._warm_up()
         if self.log_path is not None:
-            self.log = RunLog(self.log_path)
+            self.log = RunLog(self.log_path, sender="caller")  # pumped after each tick
         kb = None
         try:
             use_worker = self._front_worker
@@ -670,6 +872,7 @@ class RealTimeLoop:
                 self._worker = worker
                 worker.start()
                 ch.worker = worker
+                ch.defer_requests = True  # sent after each tick's command (_run)
             if self.command_port_number is not None:
                 self.port = CommandPort(self.command_port_number, self.command,
                                         token=self.command_token)
@@ -714,7 +917,8 @@ class RealTimeLoop:
         tweaks = real and self.realtime_tweaks
         old_switch = sys.getswitchinterval()
         hist = np.zeros(_HIST_BINS, dtype=np.int64)
-        tick_max = 0.0
+        intake_hist = np.zeros(_HIST_BINS, dtype=np.int64)
+        tick_max = intake_max = 0.0
         ticks = 0
         end_at: float | None = None
         watch_since: float | None = None
@@ -750,7 +954,17 @@ class RealTimeLoop:
                         raise
                     except Exception as exc:  # a bug in this module: stop driving, go on
                         self._last_resort(t, exc)
-                    tick_us = (time.perf_counter_ns() - c0) * 1e-3
+                    c1 = time.perf_counter_ns()
+                    tick_us = (c1 - c0) * 1e-3
+                    try:
+                        self._intake(t)
+                    except KeyboardInterrupt:
+                        raise
+                    except Exception as exc:  # a bug in this module: stop driving, go on
+                        self._last_resort(t, exc)
+                    intake_us = (time.perf_counter_ns() - c1) * 1e-3
+                    intake_hist[min(int(intake_us), _HIST_BINS - 1)] += 1
+                    intake_max = max(intake_max, intake_us)
                     ticks += 1
                     hist[min(int(tick_us), _HIST_BINS - 1)] += 1
                     tick_max = max(tick_max, tick_us)
@@ -762,6 +976,7 @@ class RealTimeLoop:
                         row = self._row(t, tick_us)
                         if self.log is not None:
                             self.log.put(row)
+                            self.log.pump()
                         if self.record:
                             self._rows.append(row.copy())
                     except Exception as exc:
@@ -807,6 +1022,7 @@ class RealTimeLoop:
                 sys.setswitchinterval(old_switch)
                 env.__exit__(None, None, None)
         p50, p99 = _percentiles(hist, ticks)
+        i50, i99 = _percentiles(intake_hist, ticks)
         src_stats = getattr(self.source, "stats", None)
         rejected: dict[str, int] = {}
         received = self._polled
@@ -841,6 +1057,10 @@ class RealTimeLoop:
                      "gate_resyncs": self.gate.resyncs},
             "source_events_not_logged": self._src_ev_suppressed,
             "drive": self.drive.stats,
+            "intake_us": {"p50": i50, "p99": i99, "max": round(intake_max, 1)},
+            "steady_ticks": {"total": self.fast_ticks,
+                             **{m: int(n) for m, n in zip(MODES, self._fast_modes, strict=True)
+                                if n}},
         }
         details["realtime"] = (dict(env.report, switch_interval_s=2e-4) if env is not None else
                                {"used": False, "why": "fake clock" if not real else
