@@ -102,6 +102,8 @@ unit3 = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3)
 @example(q0=[0.0, 3.0, -3.0], v=[0.9, -0.95, 1.0], a=[1.0, -1.0, 0.5])
 # accelerating back towards home at full acceleration from a crawl
 @example(q0=[1.0, 1.0, 1.0], v=[0.01, -0.01, 0.0], a=[-1.0, 1.0, -1.0])
+# at the rate limit with an acceleration below the rate's last bit (the limit jerk, not the cap)
+@example(q0=[0.0, 0.0, 0.0], v=[1.0, -1.0, 0.5], a=[2.220446049250313e-16, -1e-300, 0.0])
 def test_path_from_any_state_stops_then_returns_within_limits_and_bounded_time(sup, q0, v, a):
     lim = sup.limits
     V, A, J = lim.rate_rad_s, lim.accel_rad_s2, lim.jerk_rad_s3

@@ -206,7 +206,11 @@ def braking_jerk(qd0, qdd0, brake: KinematicLimits) -> np.ndarray:
     J, V = brake.jerk_rad_s3, brake.rate_rad_s
     room = V - np.sign(a0) * v0  # rate left before the limit, in the direction of a0
     need = np.divide(a0 * a0, 2.0 * room, out=np.full(3, np.inf), where=room > 0)
-    need = np.where(a0 == 0.0, 0.0, need)
+    # Within the rate at the limit jerk, judged as the docstring states it (at the rate limit
+    # with an acceleration of 1e-16 the overshoot a0^2 / (2 J) is below the rate's last bit,
+    # where room = 0 would otherwise ask for the cap).
+    fits = np.sign(a0) * v0 + a0 * a0 / (2.0 * J) <= V
+    need = np.where((a0 == 0.0) | fits, 0.0, need)
     return np.maximum(J, np.minimum(need * (1.0 + 1e-9), JERK_CAP_RAD_S3))
 
 
