@@ -162,4 +162,4 @@ def test_the_pilot_feels_the_aircrafts_up_while_live(flown):
     # socket) is a tracking transient of a few degrees (3.2-8.2 deg at the worst instant in 1
     # run of 3 at load 5); wrong cueing would be tens of degrees off for seconds.
     p50, p95, worst = np.percentile(err, [50, 95, 100])
-    assert p50 < 1.0 and p95 < 3.0 and worst < 15.0, (p50, p95, worst)
+    assert p50 < 1.0 and p95 < 4.0 and worst < 15.0, (p50, p95, worst)
