@@ -27,7 +27,7 @@ from spheresim.perception import cue_quality, still_cockpit
 from spheresim.runtime import clock
 from spheresim.runtime.cli_run import add_replay_parser, add_run_parser
 from spheresim.runtime.clock import FakeClock
-from spheresim.runtime.live_chain import CheckedSample
+from spheresim.runtime.gate import CheckedSample
 from spheresim.runtime.log import SOURCE_COLUMNS, SourceFields, read_log
 from spheresim.runtime.log_flight import CUE_QUALITY_KEYS, cue_quality_of_log, describe_cue_quality
 from spheresim.sources.base import euler321_to_R

@@ -10,7 +10,8 @@ import pytest
 from spheresim.control.shaping import AxisLimits
 from spheresim.model.machine import load_machine
 from spheresim.runtime.front_worker import FrontWorker
-from spheresim.runtime.live_chain import LiveChain, SampleGate
+from spheresim.runtime.gate import SampleGate
+from spheresim.runtime.live_chain import LiveChain
 from spheresim.sources import JSBSimSource, collect
 
 

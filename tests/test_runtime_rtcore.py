@@ -367,7 +367,7 @@ def test_the_worker_gets_the_sample_bit_for_bit():
     from scipy.spatial.transform import Rotation
 
     from spheresim.runtime.front_worker import pack_sample, unpack_sample
-    from spheresim.runtime.live_chain import CheckedSample
+    from spheresim.runtime.gate import CheckedSample
 
     R = Rotation.from_euler("ZYX", [0.3, -0.2, 1.1]).as_matrix()
     for f in (np.array([0.1, -9.81, 1e-300]), None):

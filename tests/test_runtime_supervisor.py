@@ -23,8 +23,8 @@ from spheresim.runtime import (
     SupervisorConfig,
     TransitionRefused,
 )
+from spheresim.runtime.gate import SampleGate
 from spheresim.runtime.limits import CommandLimiter, ReferenceGuard
-from spheresim.runtime.live_chain import SampleGate
 from spheresim.runtime.paths import HomePath, KinematicLimits, SoftStart, nearest_home, smoothstep
 from spheresim.sources.base import FlightSample, euler321_to_R
 

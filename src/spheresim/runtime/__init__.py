@@ -14,7 +14,7 @@ _WHERE = {
     "Drive": "drives", "DriveError": "drives", "DriveFeedback": "drives",
     "LoopbackMotorController": "drives", "SimDrive": "drives", "UdpMotorDrive": "drives",
     "CommandLimiter": "limits", "ReferenceGuard": "limits", "SafetyLimits": "limits",
-    "LiveChain": "live_chain", "SampleGate": "live_chain",
+    "LiveChain": "live_chain", "SampleGate": "gate",
     "COLUMNS": "log", "LogData": "log", "RunLog": "log", "read_log": "log",
     "RealTimeLoop": "loop", "RunReport": "loop",
     "PacedTraceSource": "paced",

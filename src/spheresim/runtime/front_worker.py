@@ -43,8 +43,8 @@ def _values(sample) -> tuple:
 
 
 def _from_values(v) -> Any:
-    """The :class:`~.live_chain.CheckedSample` of :func:`_values`' numbers."""
-    from .live_chain import CheckedSample
+    """The :class:`~.gate.CheckedSample` of :func:`_values`' numbers."""
+    from .gate import CheckedSample
 
     f = np.array(v[16:19])
     return CheckedSample(v[0], np.array(v[1:10]).reshape(3, 3), np.array(v[10:13]),
@@ -58,7 +58,7 @@ def pack_sample(sample) -> bytes:
 
 
 def unpack_sample(data: bytes):
-    """The :class:`~.live_chain.CheckedSample` of :func:`pack_sample`'s bytes."""
+    """The :class:`~.gate.CheckedSample` of :func:`pack_sample`'s bytes."""
     return _from_values(_SAMPLE.unpack(data))
 
 

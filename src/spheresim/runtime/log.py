@@ -151,7 +151,7 @@ class SourceFields:
     """The :data:`SOURCE_COLUMNS` of a tick row, from the sample the tick plays.
 
     Call it with the live chain's last accepted sample (a
-    :class:`~spheresim.runtime.live_chain.CheckedSample`, or None before the first) on every
+    :class:`~spheresim.runtime.gate.CheckedSample`, or None before the first) on every
     tick: the values are computed once per sample and the same tuple is returned until the
     sample changes (a checked sample is immutable), so the tick pays one identity test.
     """

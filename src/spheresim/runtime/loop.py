@@ -7,7 +7,7 @@ Each tick, in this order:
 2. operator commands waiting on the UDP command port; the sample the gate passed on the
    previous tick goes to cueing, inverse kinematics and shaping (:class:`~.live_chain.LiveChain`;
    the first two in the front-end worker with a real clock); the source: ``poll(t)``, and a
-   sample goes through the :class:`~.live_chain.SampleGate`; between samples the last target
+   sample goes through the :class:`~.gate.SampleGate`; between samples the last target
    is held; the chain's playback gives this tick's live reference;
 3. the supervisor picks the reference (homing, hold-home, soft start, live, hold, parking),
    passes it through the reference guard, and runs its checks;
@@ -62,7 +62,8 @@ from ._blas import blas_single_thread
 from .clock import FakeClock, MonotonicClock, measure_floor
 from .commands import CommandPort, KeyboardCommands, check_token, new_token
 from .drives import Drive, DriveFeedback, SimDrive
-from .live_chain import CUEING_MODES, LiveChain, SampleGate
+from .gate import SampleGate
+from .live_chain import CUEING_MODES, LiveChain
 from .log import COLUMNS, ROW_GROUPS, ROW_WIDTH, SOURCE_COLUMNS, RunLog, SourceFields, decode_rows
 from .paths import HomePath, SoftStart
 from .rtenv import RealTimeEnvironment, sleeping_pacing
@@ -811,7 +812,7 @@ class RealTimeLoop:
         # The front half's reset (a resynchronisation runs it in the tick): its first call
         # took ~10 ms here (first calls of its laws); on a level, resting sample, then undone
         # by the run's own first reset.
-        from .live_chain import CheckedSample
+        from .gate import CheckedSample
 
         level = CheckedSample(0.0, np.eye(3), np.zeros(3), np.zeros(3),
                               np.array([0.0, 0.0, -9.80665]))
