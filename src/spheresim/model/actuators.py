@@ -95,11 +95,19 @@ _SPD = ACTUATOR.offset("speed_limit")
 # The laws, one axis (row at offset ``o`` of the flat array ``a``).
 
 @nb.njit(cache=True, inline="always")
+def clip(u, lim):
+    """``u`` clipped to ``[-lim, lim]`` (NaN stays NaN). Written as two selects rather than
+    ``min(max(u, -lim), lim)``: numba's ``min``/``max`` keep LLVM from vectorising a loop over
+    scenarios that calls the law (the plant's lanes, :mod:`spheresim.model.kernel`)."""
+    return -lim if u < -lim else (lim if u > lim else u)
+
+
+@nb.njit(cache=True, inline="always")
 def command_clip(a, o, u):
     """The command ``u`` clipped to the drive's range: +-voltage limit (V) for a DC motor,
     +-current limit (A) for a servo drive."""
     lim = a[o + _VL] if a[o + _KIND] == 0.0 else a[o + _IL]
-    return min(max(u, -lim), lim)
+    return clip(u, lim)
 
 
 @nb.njit(cache=True, inline="always")
@@ -107,53 +115,54 @@ def servo_current_demand(a, o, u, qd):
     """The current a servo drive's loop follows for command ``u`` (A) at ring rate ``qd``
     (rad/s): current limit, speed limiter, then the currents the bus voltage can hold."""
     il = a[o + _IL]
-    ic = min(max(u, -il), il)
+    ic = clip(u, il)
     w = a[o + _N] * qd
     lim_w = a[o + _SPD]
     if (w >= lim_w and ic > 0.0) or (w <= -lim_w and ic < 0.0):
         ic = 0.0
     emf = a[o + _KE] * w
     vl, r = a[o + _VL], a[o + _R]
-    ic = min(max(ic, (-vl - emf) / r), (vl - emf) / r)
-    return min(max(ic, -il), il)
+    lo, hi = (-vl - emf) / r, (vl - emf) / r
+    ic = lo if ic < lo else (hi if ic > hi else ic)
+    return clip(ic, il)
 
 
 @nb.njit(cache=True, inline="always")
 def current_rate(a, o, i, u, qd):
     """``di/dt`` (A/s) of the axis at current ``i`` (A) and ring rate ``qd`` (rad/s) for the
-    command ``u`` (V or A; clipped here to the drive's range)."""
+    command ``u`` (V or A; clipped here to the drive's range).
+
+    Both kinds' rates are evaluated and one is selected (no branch on the kind), so that a loop
+    over scenarios can be vectorised; a DC motor's unused servo rate divides by its zero
+    ``current_time_constant``, so callers compile with ``error_model="numpy"`` (an inf/NaN
+    that is discarded, instead of Python's ZeroDivisionError)."""
     il = a[o + _IL]
-    if a[o + _KIND] == 0.0:
-        vl = a[o + _VL]
-        v = min(max(u, -vl), vl)
-        di = (v - a[o + _R] * i - a[o + _KE] * a[o + _N] * qd) / a[o + _L]
-        # At the current limit the drive's current loop holds the current: it may fall back
-        # but not grow further (an ideal current limiter).
-        if (i >= il and di > 0.0) or (i <= -il and di < 0.0):
-            di = 0.0
-        return di
-    return (servo_current_demand(a, o, u, qd) - i) / a[o + _TAU]
+    v = clip(u, a[o + _VL])
+    di = (v - a[o + _R] * i - a[o + _KE] * a[o + _N] * qd) / a[o + _L]
+    # At the current limit the drive's current loop holds the current: it may fall back
+    # but not grow further (an ideal current limiter).
+    if (i >= il and di > 0.0) or (i <= -il and di < 0.0):
+        di = 0.0
+    servo = (servo_current_demand(a, o, u, qd) - i) / a[o + _TAU]
+    return di if a[o + _KIND] == 0.0 else servo
 
 
 @nb.njit(cache=True, inline="always")
 def shaft_torque(a, o, i):
     """Motor shaft torque (N·m), ``Kt i`` with the current clipped at the limit."""
-    il = a[o + _IL]
-    return a[o + _KT] * min(max(i, -il), il)
+    return a[o + _KT] * clip(i, a[o + _IL])
 
 
 @nb.njit(cache=True, inline="always")
 def ring_torque(a, o, i):
     """Torque on the ring through the gear (N·m), ``n Kt i`` with the current clipped."""
-    il = a[o + _IL]
-    return a[o + _N] * a[o + _KT] * min(max(i, -il), il)
+    return a[o + _N] * a[o + _KT] * clip(i, a[o + _IL])
 
 
 @nb.njit(cache=True, inline="always")
 def current_for_ring_torque(a, o, tau):
     """The current (A) that puts ``tau`` (N·m) on the ring, clipped to the current limit."""
-    il = a[o + _IL]
-    return min(max(tau / (a[o + _N] * a[o + _KT]), -il), il)
+    return clip(tau / (a[o + _N] * a[o + _KT]), a[o + _IL])
 
 
 @nb.njit(cache=True, inline="always")
@@ -180,7 +189,7 @@ def _clip3(a, u, out):
         out[j] = command_clip(a, j * N_ACTUATOR, u[j])
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _rate3(a, i, u, qd, out):
     for j in range(3):
         out[j] = current_rate(a, j * N_ACTUATOR, i[j], u[j], qd[j])

@@ -21,12 +21,14 @@ import numba as nb
 import numpy as np
 
 from ..blocks import Field, Layout
-from .actuators import ACTUATOR, N_ACTUATOR, current_rate, ring_torque
+from ..lanes import lane_version
+from .actuators import ACTUATOR, N_ACTUATOR, current_rate, ring_torque, servo_current_demand
 from .machine import AXES
 from .plant import Plant
 
 __all__ = [
     "ACTUATOR_OFFSET",
+    "LANES",
     "N_PARAMS",
     "PLANT",
     "FastPlant",
@@ -38,11 +40,14 @@ __all__ = [
     "is_coupled",
     "pack",
     "plant_rates",
+    "plant_rates_lanes",
     "rigid_terms",
     "rk4_batch",
     "rk4_inplace",
+    "rk4_lanes",
     "rk4_steps",
     "stable_substeps",
+    "to_lanes",
 ]
 
 #: The plant's parameter row. Offsets below are derived from it at import (numba freezes them
@@ -212,11 +217,12 @@ def rigid_terms(p, th, ps, ph, thd, psd, phd):
     return m00, m01, m02, m11, m12, m22, h0, h1, h2, g0, g1, g2
 
 
-@nb.njit(cache=True, fastmath=_FM)
+@nb.njit(cache=True, fastmath=_FM, error_model="numpy")
 def plant_rates(x, v, p, out):
     """dx/dt (9,) of the packed plant into ``out`` for commands ``v`` (V or A per axis,
     clipped by the actuator laws to the drives' ranges): the equations of
-    :mod:`spheresim.model.plant`, no allocation."""
+    :mod:`spheresim.model.plant`, no allocation. (``error_model="numpy"``: see
+    :func:`~spheresim.model.actuators.current_rate`.)"""
     d = _D
     t0 = ring_torque(p, _ACT, x[6]) - p[d] * x[3]
     t1 = ring_torque(p, _ACT + _NA, x[7]) - p[d + 1] * x[4]
@@ -293,14 +299,114 @@ def rk4_steps(x, v, p, h, n):
     return y
 
 
+# ----------------------------------------------------------------------------------------------
+# Lanes: the same plant over a structure-of-arrays block of LANES scenarios (element i of lane l
+# at i * LANES + l), so that LLVM vectorises across scenarios (docs/performance.md). The lane
+# forms are written from the scalar laws above by :func:`spheresim.lanes.lane_version`.
+
+#: Scenarios per lane block: two AVX2 registers of doubles (one AVX-512 register).
+LANES = 16
+
+_jv_lanes = lane_version(_jv, "p", width=LANES, fastmath=_FM)
+_rigid_terms_lanes = lane_version(rigid_terms, "p", width=LANES, calls={"_jv": _jv_lanes},
+                                  fastmath=_FM)
+_servo_lanes = lane_version(servo_current_demand, "a", width=LANES, fastmath=_FM)
+_current_rate_lanes = lane_version(current_rate, "a", width=LANES, fastmath=_FM,
+                                   calls={"servo_current_demand": _servo_lanes})
+_ring_torque_lanes = lane_version(ring_torque, "a", width=LANES, fastmath=_FM)
+_plant_rates_lanes = lane_version(
+    plant_rates, ("x", "v", "p", "out"), width=LANES, fastmath=_FM,
+    calls={"rigid_terms": _rigid_terms_lanes, "ring_torque": _ring_torque_lanes,
+           "current_rate": _current_rate_lanes})
+_stable_substeps_lanes = lane_version(stable_substeps, "p", width=LANES)
+
+
+@nb.njit(cache=True, fastmath=_FM, error_model="numpy")
+def plant_rates_lanes(x, v, p, out):
+    """:func:`plant_rates` of a lane block: states ``x`` (9 * LANES,), commands ``v``
+    (3 * LANES,), parameters ``p`` (N_PARAMS * LANES,) -> ``out`` (9 * LANES,); element ``i``
+    of lane ``l`` at ``i * LANES + l`` (a loop LLVM vectorises)."""
+    for lane in range(LANES):
+        _plant_rates_lanes(x, v, p, out, lane)
+
+
+@nb.njit(cache=True)
+def rk4_lanes(y, v, p, h, n, k1, k2, k3, k4, tmp):
+    """:func:`rk4_inplace` of a lane block (layout of :func:`plant_rates_lanes`): ``y``
+    (9 * LANES,) in place under commands ``v``, parameters ``p``; ``k1..k4, tmp`` work arrays
+    (9 * LANES,). The same arithmetic per lane as :func:`rk4_inplace`. Blocks whose lanes
+    need different numbers of sub-steps (:func:`stable_substeps`) are stepped lane by lane."""
+    m = _stable_substeps_lanes(p, h, 0)
+    same = True
+    for lane in range(1, LANES):
+        same = same and _stable_substeps_lanes(p, h, lane) == m
+    if not same:
+        x1, v1, p1 = np.empty(9), np.empty(3), np.empty(N_PARAMS)
+        w = np.empty((5, 9))
+        for lane in range(LANES):
+            for i in range(9):
+                x1[i] = y[i * LANES + lane]
+            for i in range(3):
+                v1[i] = v[i * LANES + lane]
+            for i in range(N_PARAMS):
+                p1[i] = p[i * LANES + lane]
+            rk4_inplace(x1, v1, p1, h, n, w[0], w[1], w[2], w[3], w[4])
+            for i in range(9):
+                y[i * LANES + lane] = x1[i]
+        return
+    if m > 1:
+        h = h / m
+        n = n * m
+    nn = 9 * LANES
+    for _ in range(n):
+        plant_rates_lanes(y, v, p, k1)
+        for i in range(nn):
+            tmp[i] = y[i] + 0.5 * h * k1[i]
+        plant_rates_lanes(tmp, v, p, k2)
+        for i in range(nn):
+            tmp[i] = y[i] + 0.5 * h * k2[i]
+        plant_rates_lanes(tmp, v, p, k3)
+        for i in range(nn):
+            tmp[i] = y[i] + h * k3[i]
+        plant_rates_lanes(tmp, v, p, k4)
+        for i in range(nn):
+            y[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@nb.njit(cache=True)
+def to_lanes(rows, lo, out):
+    """Rows ``lo .. lo + LANES`` of ``rows`` (B, K) into the lane block ``out`` (K * LANES,);
+    lanes past the last row repeat row ``lo`` (valid numbers, results ignored)."""
+    k = rows.shape[1]
+    for lane in range(LANES):
+        b = lo + lane if lo + lane < rows.shape[0] else lo
+        for i in range(k):
+            out[i * LANES + lane] = rows[b, i]
+
+
 @nb.njit(cache=True, parallel=True)
 def rk4_batch(xs, vs, ps, h, n):
     """:func:`rk4_steps` for a batch: states (B, 9), voltages (B, 3), parameters (B, P) or
-    (1, P) shared; in parallel over the batch."""
+    (1, P) shared; in parallel over blocks of :data:`LANES` scenarios (:func:`rk4_lanes`)."""
     out = np.empty_like(xs)
-    shared = ps.shape[0] == 1
-    for b in nb.prange(xs.shape[0]):
-        out[b] = rk4_steps(xs[b], vs[b], ps[0] if shared else ps[b], h, n)
+    nb_ = xs.shape[0]
+    for g in nb.prange((nb_ + LANES - 1) // LANES):
+        lo = g * LANES
+        y, v, p = np.empty(9 * LANES), np.empty(3 * LANES), np.empty(ps.shape[1] * LANES)
+        to_lanes(xs, lo, y)
+        to_lanes(vs, lo, v)
+        if ps.shape[0] == 1:
+            for lane in range(LANES):
+                for i in range(ps.shape[1]):
+                    p[i * LANES + lane] = ps[0, i]
+        else:
+            to_lanes(ps, lo, p)
+        k1, k2, k3, k4, tmp = (np.empty(9 * LANES), np.empty(9 * LANES), np.empty(9 * LANES),
+                               np.empty(9 * LANES), np.empty(9 * LANES))
+        rk4_lanes(y, v, p, h, n, k1, k2, k3, k4, tmp)
+        for lane in range(min(LANES, nb_ - lo)):
+            for i in range(9):
+                out[lo + lane, i] = y[i * LANES + lane]
     return out
 
 

@@ -60,7 +60,7 @@ from ..control.shaping import N_SHAPER
 from ..cueing import DEFAULT_CUEING
 from ..errors import InputError
 from ..model.actuators import command_clip, shaft_torque
-from ..model.kernel import N_PARAMS, actuator_offset, axis_values, pack
+from ..model.kernel import LANES, N_PARAMS, actuator_offset, axis_values, pack, rk4_lanes, to_lanes
 from ..model.kernel import rk4_inplace as _rk4_inplace
 from ..model.machine import AXES, Machine
 from ..model.plant import Plant
@@ -108,66 +108,62 @@ _SUMMARY = ("peak_shaft_torque_Nm", "peak_current_A", "peak_voltage_V",
 # ----------------------------------------------------------------------------------------------
 # Compiled blocks.
 
-@nb.njit(cache=True)
-def _run_one(p, c, r, x0, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf):
-    """One step scenario; trajectories into xs (n, 9), vs (n, 3), refs (n, 9), tgts (n, 3)
-    when ``rec``; running metrics into summ (7, 3); final state into xf (9,)."""
-    x = x0.copy()
-    k1 = np.empty(9)
-    k2 = np.empty(9)
-    k3 = np.empty(9)
-    k4 = np.empty(9)
-    tmp = np.empty(9)
-    v = np.zeros(3)
-    cs = np.zeros(N_CONTROLLER_STATE)
-    st = np.zeros(N_PREFILTER_STATE)
-    pre = r[_R_PRE:_R_PRE + N_PREFILTER]
-    tgt = np.zeros(3)
-    rq = np.zeros(3)
-    rqd = np.zeros(3)
-    rqdd = np.zeros(3)
+@nb.njit(cache=True, inline="always")
+def _start(pre, x0, st, summ, last_out, seg_first, seg_last):
+    """A step scenario's running state at its start (the prefilter at rest at ``x0``)."""
     prefilter_reset(pre, x0, st)
     for i in range(7):
         for j in range(3):
             summ[i, j] = 0.0
-    last_out = np.full(3, -1)
-    seg_first = np.full(3, -1)
-    seg_last = np.full(3, -1)
-    h = dt / substeps
-    for k in range(n):
-        t = k * dt
+    for j in range(3):
+        last_out[j] = -1
+        seg_first[j] = -1
+        seg_last[j] = -1
+
+
+@nb.njit(cache=True, inline="always")
+def _control_tick(p, c, r, pre, x, k, dt, rec, xs, vs, refs, tgts, summ, st, cs, tgt, rq, rqd,
+                  rqdd, v, last_out, seg_first, seg_last):
+    """Tick ``k`` of a step scenario before its plant step: the step target, the prefilter, the
+    controller's commands into ``v`` (clipped by the drive), the recorded row (``rec``) and the
+    running metrics, for the plant state ``x`` (9,) at the tick."""
+    t = k * dt
+    for j in range(3):
+        tgt[j] = r[_R_AMP + j] if t >= r[_R_TS + j] else 0.0
+    prefilter_step(pre, tgt, dt, st, rq, rqd, rqdd)
+    control_step(c, x, rq, rqd, rqdd, dt, cs, v)
+    for j in range(3):
+        v[j] = command_clip(p, actuator_offset(j), v[j])
+    if rec:
+        for i in range(9):
+            xs[k, i] = x[i]
         for j in range(3):
-            tgt[j] = r[_R_AMP + j] if t >= r[_R_TS + j] else 0.0
-        prefilter_step(pre, tgt, dt, st, rq, rqd, rqdd)
-        control_step(c, x, rq, rqd, rqdd, dt, cs, v)
-        for j in range(3):
-            v[j] = command_clip(p, actuator_offset(j), v[j])
-        if rec:
-            for i in range(9):
-                xs[k, i] = x[i]
-            for j in range(3):
-                vs[k, j] = v[j]
-                refs[k, j], refs[k, 3 + j], refs[k, 6 + j] = rq[j], rqd[j], rqdd[j]
-                tgts[k, j] = tgt[j]
-        for j in range(3):
-            tq = abs(shaft_torque(p, actuator_offset(j), x[6 + j]))
-            summ[0, j] = max(summ[0, j], tq)
-            summ[1, j] = max(summ[1, j], abs(x[6 + j]))
-            summ[2, j] = max(summ[2, j], abs(v[j]))
-            e = rq[j] - x[j]
-            summ[3, j] = max(summ[3, j], abs(e))
-            summ[4, j] += e * e
-            amp = r[_R_AMP + j]
-            if amp != 0.0 and t >= r[_R_TS + j] and t < r[_R_SEG + j]:
-                if seg_first[j] < 0:
-                    seg_first[j] = k
-                seg_last[j] = k
-                s = 1.0 if amp > 0.0 else -1.0
-                summ[5, j] = max(summ[5, j], 100.0 * s * (x[j] - amp) / abs(amp))
-                if abs(x[j] - amp) > 0.02 * abs(amp):
-                    last_out[j] = k
-        if k < n - 1:
-            _rk4_inplace(x, v, p, h, substeps, k1, k2, k3, k4, tmp)
+            vs[k, j] = v[j]
+            refs[k, j], refs[k, 3 + j], refs[k, 6 + j] = rq[j], rqd[j], rqdd[j]
+            tgts[k, j] = tgt[j]
+    for j in range(3):
+        tq = abs(shaft_torque(p, actuator_offset(j), x[6 + j]))
+        summ[0, j] = max(summ[0, j], tq)
+        summ[1, j] = max(summ[1, j], abs(x[6 + j]))
+        summ[2, j] = max(summ[2, j], abs(v[j]))
+        e = rq[j] - x[j]
+        summ[3, j] = max(summ[3, j], abs(e))
+        summ[4, j] += e * e
+        amp = r[_R_AMP + j]
+        if amp != 0.0 and t >= r[_R_TS + j] and t < r[_R_SEG + j]:
+            if seg_first[j] < 0:
+                seg_first[j] = k
+            seg_last[j] = k
+            s = 1.0 if amp > 0.0 else -1.0
+            summ[5, j] = max(summ[5, j], 100.0 * s * (x[j] - amp) / abs(amp))
+            if abs(x[j] - amp) > 0.02 * abs(amp):
+                last_out[j] = k
+
+
+@nb.njit(cache=True, inline="always")
+def _finish(r, x, dt, n, summ, last_out, seg_first, seg_last, xf):
+    """The metrics of a finished step scenario (rms, overshoot, settling) and its final
+    state ``x`` into ``xf``."""
     for j in range(3):
         summ[4, j] = math.sqrt(summ[4, j] / n)
         if r[_R_AMP + j] == 0.0 or seg_first[j] < 0:
@@ -183,11 +179,95 @@ def _run_one(p, c, r, x0, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf):
         xf[i] = x[i]
 
 
+@nb.njit(cache=True)
+def _run_one(p, c, r, x0, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf):
+    """One step scenario; trajectories into xs (n, 9), vs (n, 3), refs (n, 9), tgts (n, 3)
+    when ``rec``; running metrics into summ (7, 3); final state into xf (9,)."""
+    x = x0.copy()
+    k1, k2, k3, k4, tmp = np.empty(9), np.empty(9), np.empty(9), np.empty(9), np.empty(9)
+    v = np.zeros(3)
+    cs = np.zeros(N_CONTROLLER_STATE)
+    st = np.zeros(N_PREFILTER_STATE)
+    pre = r[_R_PRE:_R_PRE + N_PREFILTER]
+    tgt, rq, rqd, rqdd = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
+    last_out = np.empty(3, np.int64)
+    seg_first = np.empty(3, np.int64)
+    seg_last = np.empty(3, np.int64)
+    _start(pre, x0, st, summ, last_out, seg_first, seg_last)
+    h = dt / substeps
+    for k in range(n):
+        _control_tick(p, c, r, pre, x, k, dt, rec, xs, vs, refs, tgts, summ, st, cs, tgt, rq,
+                      rqd, rqdd, v, last_out, seg_first, seg_last)
+        if k < n - 1:
+            _rk4_inplace(x, v, p, h, substeps, k1, k2, k3, k4, tmp)
+    _finish(r, x, dt, n, summ, last_out, seg_first, seg_last, xf)
+
+
+@nb.njit(cache=True)
+def _run_lanes(ps, cs, rs, x0s, lo, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf):
+    """Scenarios ``lo .. lo + LANES`` (those that exist) as :func:`_run_one` does them, with
+    the plant of all of them stepped as one lane block (:func:`~spheresim.model.kernel.rk4_lanes`,
+    vectorised across the scenarios); the controller, prefilter, recording and metrics of each
+    scenario run per lane on its own rows, the same blocks as :func:`_run_one`."""
+    y = np.empty(9 * LANES)
+    vl = np.zeros(3 * LANES)
+    pl = np.empty(N_PARAMS * LANES)
+    to_lanes(x0s, lo, y)
+    to_lanes(ps, lo, pl)
+    work = np.empty((5, 9 * LANES))
+    x = np.empty((LANES, 9))
+    v = np.zeros((LANES, 3))
+    cst = np.zeros((LANES, N_CONTROLLER_STATE))
+    st = np.zeros((LANES, N_PREFILTER_STATE))
+    ref = np.zeros((LANES, 4, 3))
+    marks = np.empty((LANES, 3, 3), np.int64)
+    _lanes_loop(ps, cs, rs, x0s, lo, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf, y, vl,
+                pl, work, x, v, cst, st, ref, marks)
+
+
+# Without reference counting (``_nrt=False``): the loop takes a dozen row views per scenario
+# and tick, and their reference counts (atomic increments and decrements, not removed by numba's
+# pruning here) cost more than the controller itself. The views never outlive the call; every
+# array is allocated by the caller.
+@nb.njit(cache=True, _nrt=False)
+def _lanes_loop(ps, cs, rs, x0s, lo, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf, y, vl,
+                pl, work, x, v, cst, st, ref, marks):
+    nl = min(LANES, ps.shape[0] - lo)
+    for lane in range(nl):
+        b = lo + lane
+        mk = marks[lane]
+        _start(rs[b, _R_PRE:_R_PRE + N_PREFILTER], x0s[b], st[lane], summ[b], mk[0], mk[1],
+               mk[2])
+    h = dt / substeps
+    for k in range(n):
+        for lane in range(nl):
+            b = lo + lane
+            xb = x[lane]
+            for i in range(9):
+                xb[i] = y[i * LANES + lane]
+            r = rs[b]
+            rf = ref[lane]
+            mk = marks[lane]
+            _control_tick(ps[b], cs[b], r, r[_R_PRE:_R_PRE + N_PREFILTER], xb, k, dt, rec,
+                          xs[b], vs[b], refs[b], tgts[b], summ[b], st[lane], cst[lane],
+                          rf[0], rf[1], rf[2], rf[3], v[lane], mk[0], mk[1], mk[2])
+            for j in range(3):
+                vl[j * LANES + lane] = v[lane, j]
+        if k < n - 1:
+            rk4_lanes(y, vl, pl, h, substeps, work[0], work[1], work[2], work[3], work[4])
+    for lane in range(nl):
+        b = lo + lane
+        for i in range(9):
+            x[lane, i] = y[i * LANES + lane]
+        mk = marks[lane]
+        _finish(rs[b], x[lane], dt, n, summ[b], mk[0], mk[1], mk[2], xf[b])
+
+
 @nb.njit(cache=True, parallel=True)
 def _run_batch(ps, cs, rs, x0s, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf):
-    for b in nb.prange(ps.shape[0]):
-        _run_one(ps[b], cs[b], rs[b], x0s[b], dt, n, substeps, rec, xs[b], vs[b], refs[b],
-                 tgts[b], summ[b], xf[b])
+    for g in nb.prange((ps.shape[0] + LANES - 1) // LANES):
+        _run_lanes(ps, cs, rs, x0s, g * LANES, dt, n, substeps, rec, xs, vs, refs, tgts, summ,
+                   xf)
 
 
 @nb.njit(cache=True)
