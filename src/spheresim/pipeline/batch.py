@@ -108,6 +108,11 @@ _SUMMARY = ("peak_shaft_torque_Nm", "peak_current_A", "peak_voltage_V",
 # ----------------------------------------------------------------------------------------------
 # Compiled blocks.
 
+#: :func:`~spheresim.control.compiled.control_step` itself (its Python function), compiled
+#: inline into the batch's tick: a call with eight array arguments per scenario and tick cost
+#: the lane loop more than the state-feedback law.
+_control_step = nb.njit(inline="always")(control_step.py_func)
+
 @nb.njit(cache=True, inline="always")
 def _start(pre, x0, st, summ, last_out, seg_first, seg_last):
     """A step scenario's running state at its start (the prefilter at rest at ``x0``)."""
@@ -131,7 +136,7 @@ def _control_tick(p, c, r, pre, x, k, dt, rec, xs, vs, refs, tgts, summ, st, cs,
     for j in range(3):
         tgt[j] = r[_R_AMP + j] if t >= r[_R_TS + j] else 0.0
     prefilter_step(pre, tgt, dt, st, rq, rqd, rqdd)
-    control_step(c, x, rq, rqd, rqdd, dt, cs, v)
+    _control_step(c, x, rq, rqd, rqdd, dt, cs, v)
     for j in range(3):
         v[j] = command_clip(p, actuator_offset(j), v[j])
     if rec:
