@@ -11,7 +11,7 @@ from spheresim.control.design import PoleSpec
 from spheresim.control.factory import make_controller
 from spheresim.control.reference import StepScenario
 from spheresim.errors import InputError
-from spheresim.model.kernel import FastPlant
+from spheresim.model.kernel import LANES, FastPlant
 from spheresim.model.machine import load_machine
 from spheresim.pipeline.batch import (
     BatchScenario,
@@ -107,6 +107,22 @@ def test_batch_equals_single_runs_for_every_controller(batch_and_singles):
                      "ring_torque"):
             np.testing.assert_allclose(getattr(run, name), getattr(ref, name), rtol=1e-9,
                                        atol=1e-9, err_msg=f"{s.label}: {name}")
+
+
+def test_lane_blocks_of_dc_machines_equal_single_runs(batch_and_singles):
+    # The DC-motor cases (all controllers, coupled or not, offset payload) twice over: more than
+    # one lane block, the last one partial, each block's plant stepped vectorised (the mixed
+    # batch above has servo drives in its block and is stepped lane by lane).
+    cases, _, singles = batch_and_singles
+    dc = [i for i, s in enumerate(cases) if "bldc" not in s.label and "mixed" not in s.label]
+    order = dc * (LANES // len(dc) + 2)
+    assert len(order) > LANES and len(order) % LANES != 0
+    res = simulate_batch([cases[i] for i in order])
+    for k, i in enumerate(order):
+        run, ref = res.run(k), singles[i]
+        for name in ("x", "v", "q_ref", "qd_ref"):
+            np.testing.assert_allclose(getattr(run, name), getattr(ref, name), rtol=1e-9,
+                                       atol=1e-9, err_msg=f"{cases[i].label}: {name}")
 
 
 def test_metrics_summarise_the_trajectories(batch_and_singles):

@@ -2,10 +2,20 @@
 
 from dataclasses import replace
 
+import numba as nb
 import numpy as np
 import pytest
 
-from spheresim.model.kernel import FastPlant, derivatives, rk4_batch
+from spheresim.lanes import lane_version
+from spheresim.model.kernel import (
+    LANES,
+    N_PARAMS,
+    FastPlant,
+    derivatives,
+    plant_rates_lanes,
+    rk4_batch,
+    to_lanes,
+)
 from spheresim.model.machine import load_machine
 from spheresim.model.plant import Plant
 
@@ -52,3 +62,78 @@ def test_batch_of_different_machines():
     for b, p in enumerate(plants):
         np.testing.assert_allclose(out[b], Plant.step(p, xs[b], vs[b], 1e-3, 100), rtol=1e-10,
                                    atol=1e-10)
+
+
+# ----------------------------------------------------------------------------------------------
+# Lane blocks: the plant generated for structure-of-arrays batches (spheresim.lanes).
+
+def _mixed_plants():
+    """Plants a lane block may mix: coupled and not, DC motors and servo drives, an off-centre
+    payload (gravity) and a centred one."""
+    off = load_machine("as-built")
+    off = replace(off, payload=replace(off.payload, mass=80.0, inertia=(10.0, 6.0, 7.0),
+                                       offset=(0.05, -0.1, 0.2)))
+    return [Plant.from_machine(load_machine("as-built")), Plant.from_machine(off),
+            Plant.from_machine(off, coupled=False), Plant.from_machine(load_machine("thesis")),
+            Plant.from_machine(load_machine("as-built-bldc"))]
+
+
+def test_lane_rates_equal_the_reference_plant():
+    plants = _mixed_plants()
+    rng = np.random.default_rng(11)
+    rows, xs, vs = [], [], []
+    for b in range(LANES):
+        ref = plants[b % len(plants)]
+        rows.append(FastPlant.from_plant(ref).params)
+        xs.append(np.concatenate([rng.uniform(-7, 7, 3), rng.uniform(-3, 3, 3),
+                                  rng.uniform(-60, 60, 3)]))
+        vs.append(rng.uniform(-800, 800, 3))
+    xl, vl, pl, out = (np.empty(9 * LANES), np.empty(3 * LANES), np.empty(N_PARAMS * LANES),
+                       np.empty(9 * LANES))
+    to_lanes(np.array(xs), 0, xl)
+    to_lanes(np.array(vs), 0, vl)
+    to_lanes(np.array(rows), 0, pl)
+    plant_rates_lanes(xl, vl, pl, out)
+    for b in range(LANES):
+        got = out[b::LANES]
+        want = plants[b % len(plants)].derivatives(xs[b], vs[b])
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9, err_msg=f"lane {b}")
+        # and the compiled scalar plant, to a few units in the last place (the vectorised
+        # code may fuse other multiply-adds)
+        np.testing.assert_allclose(got, derivatives(xs[b], vs[b], rows[b]), rtol=1e-14,
+                                   atol=1e-12, err_msg=f"lane {b}")
+
+
+def test_rk4_batch_of_mixed_plants_and_partial_blocks_matches_reference():
+    # 2 full blocks and a partial one; servo drives need more sub-steps than DC motors, so
+    # blocks that mix them step lane by lane.
+    plants = _mixed_plants()
+    b_total = 2 * LANES + 3
+    rng = np.random.default_rng(5)
+    which = rng.integers(0, len(plants), b_total)
+    which[:LANES] = 0  # one block of a single machine, vectorised
+    ps = np.array([FastPlant.from_plant(plants[i]).params for i in which])
+    xs = np.column_stack([rng.uniform(-1, 1, (b_total, 6)), rng.uniform(-2, 2, (b_total, 3))])
+    vs = rng.uniform(-30, 30, (b_total, 3))
+    out = rk4_batch(xs, vs, ps, 1e-3, 20)
+    for b in range(b_total):
+        want = plants[which[b]].step(xs[b], vs[b], 1e-3, 20)
+        np.testing.assert_allclose(out[b], want, rtol=1e-10, atol=1e-10, err_msg=f"row {b}")
+
+
+def test_lane_version_adds_the_lane_index_and_rejects_slices():
+    def law(a, o, u):
+        return a[o + 1] * u + a[o]
+
+    lane = lane_version(law, "a", width=4, source="def law(a, o, u):\n"
+                        "    return a[o + 1] * u + a[o]\n")
+    a = np.arange(12.0)  # rows 0..2 of 4 lanes: element i of lane l at 4 i + l
+
+    @nb.njit
+    def call(a, lane_index):
+        return lane(a, 1, 10.0, lane_index)
+
+    for lane_index in range(4):
+        assert call(a, lane_index) == a[8 + lane_index] * 10.0 + a[4 + lane_index]
+    with pytest.raises(ValueError, match="not a scalar element"):
+        lane_version(law, "a", width=4, source="def law(a, o, u):\n    return a[o:o + 2]\n")

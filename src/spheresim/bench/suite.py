@@ -447,7 +447,7 @@ def run(*, quick: bool, machine_name: str = "as-built", progress=None) -> dict:
     res["single_vs_python_single"] = (res["single_steps_per_s"]
                                       / res["python_single_fastplant_steps_per_s"])
     res["goals"] = {
-        "batch_10x_mujoco": res["batch_vs_mujoco"] >= 10.0,
+        "batch_20x_mujoco": res["batch_vs_mujoco"] >= 20.0,
         "thesis_scenario_under_20_ms": res["thesis_scenario_wall_ms"] < 20.0,
         "cold_start_under_2_s": res["cold_start_thesis_scenario_s"] < 2.0,
         "tick_p99_under_100_us": res["tick_us_p99"] < 100.0,
@@ -511,7 +511,7 @@ def _table(res: dict):
         ("full-pipeline tick p50 / p99 (Python controller, as fly.py)",
          f"{res['tick_python_us_p50']:.1f} / {res['tick_python_us_p99']:.1f} us", ""),
         ("batch closed loop vs MuJoCo rollout", f"{res['batch_vs_mujoco']:.1f}x",
-         f">= 10x: {ok(g['batch_10x_mujoco'])}"),
+         f">= 20x: {ok(g['batch_20x_mujoco'])}"),
     ):
         t2.add_row(name, val, goal)
     t3 = Table(title="scaling (pole placement, metrics only)")

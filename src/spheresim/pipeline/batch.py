@@ -609,10 +609,14 @@ def run_packed(packed: PackedBatch, *, dt_s: float = 1e-3, duration_s: float,
     b = len(packed)
     n = int(round(duration_s / dt_s)) + 1
     nr = n if record else 1
-    xs = np.zeros((b, nr, 9))
-    vs = np.zeros((b, nr, 3))
-    refs = np.zeros((b, nr, 9))
-    tgts = np.zeros((b, nr, 3))
+    # Every recorded element is written by the run: np.empty, not np.zeros. (Measured on this
+    # VM: filling fresh np.zeros arrays of 2000 x 1000 x 24 doubles took 0.8 s, np.empty ones
+    # 0.08 s: calloc's lazily zeroed small pages fault one by one, numpy's own allocation of a
+    # large array asks for transparent huge pages.)
+    xs = np.empty((b, nr, 9))
+    vs = np.empty((b, nr, 3))
+    refs = np.empty((b, nr, 9))
+    tgts = np.empty((b, nr, 3))
     summ = np.zeros((b, 7, 3))
     xf = np.zeros((b, 9))
     t0 = time.perf_counter()
