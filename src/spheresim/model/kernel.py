@@ -304,8 +304,12 @@ def rk4_steps(x, v, p, h, n):
 # at i * LANES + l), so that LLVM vectorises across scenarios (docs/performance.md). The lane
 # forms are written from the scalar laws above by :func:`spheresim.lanes.lane_version`.
 
-#: Scenarios per lane block: two AVX2 registers of doubles (one AVX-512 register).
+#: Scenarios per lane block. LLVM does not vectorise a loop of fewer than 16 iterations that
+#: needs run-time overlap checks of its arrays, so 16 is the smallest block it vectorises
+#: (four AVX2 registers of doubles, two AVX-512 ones); 32 measured no faster.
 LANES = 16
+if 9 * LANES < max(N_PARAMS, 45):
+    raise ImportError("kernel.LANES too small for rk4_lanes' work arrays")
 
 _jv_lanes = lane_version(_jv, "p", width=LANES, fastmath=_FM)
 _rigid_terms_lanes = lane_version(rigid_terms, "p", width=LANES, calls={"_jv": _jv_lanes},
@@ -341,8 +345,9 @@ def rk4_lanes(y, v, p, h, n, k1, k2, k3, k4, tmp):
     for lane in range(1, LANES):
         same = same and _stable_substeps_lanes(p, h, lane) == m
     if not same:
-        x1, v1, p1 = np.empty(9), np.empty(3), np.empty(N_PARAMS)
-        w = np.empty((5, 9))
+        # Lane by lane through the scalar step, in the work arrays (no allocation: the batch
+        # engine calls this from code compiled without reference counting).
+        x1, v1, p1, w = k1[0:9], k1[9:12], k2[0:N_PARAMS], k3
         for lane in range(LANES):
             for i in range(9):
                 x1[i] = y[i * LANES + lane]
@@ -350,7 +355,7 @@ def rk4_lanes(y, v, p, h, n, k1, k2, k3, k4, tmp):
                 v1[i] = v[i * LANES + lane]
             for i in range(N_PARAMS):
                 p1[i] = p[i * LANES + lane]
-            rk4_inplace(x1, v1, p1, h, n, w[0], w[1], w[2], w[3], w[4])
+            rk4_inplace(x1, v1, p1, h, n, w[0:9], w[9:18], w[18:27], w[27:36], w[36:45])
             for i in range(9):
                 y[i * LANES + lane] = x1[i]
         return
