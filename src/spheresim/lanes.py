@@ -1,21 +1,23 @@
-"""Lane versions of compiled laws: the same source run over a structure-of-arrays batch.
+"""Lane versions of compiled laws: the same source run over a structure-of-arrays block.
 
-A law of this package is a numba function on flat rows (``p[o + _KT]``, ``x[3]``: one scenario).
-To vectorise a batch across scenarios, its arrays are laid out as structure of arrays, one
-block of ``width`` columns per group of scenarios (``P[(o + _KT) * width + l]``,
-``X[3 * width + l]``), and a loop over the lane ``l`` calls the
-law once per lane; LLVM then turns that loop into SIMD code (4 doubles per AVX2 register, 8 with
-AVX-512) when the law has no branch it cannot turn into a select and no call it cannot
-vectorise.
+A law of this package is a numba function on flat rows (``p[o + _KT]``, ``x[3]``: one
+scenario). To vectorise a batch across scenarios, a block of ``width`` scenarios is laid out as
+structure of arrays, element ``i`` of lane ``l`` at ``i * width + l`` (``P[(o + _KT) * width +
+l]``, ``X[3 * width + l]``), and a loop over the lanes calls the law once per lane; LLVM turns
+that loop into SIMD code (4 doubles per AVX2 register, 8 per AVX-512 one) when the law has no
+branch it cannot turn into a select and no call it cannot vectorise (``math.sin``/``cos`` are
+vectorised as calls of the scalar libm function per element: numba's wheels have no SVML).
 
-:func:`lane_version` writes that second form from the law's own source, so there is one
-hand-written law: each subscript of a named array parameter gains the lane index (``a[i]`` ->
-``a[i * width + _lane]``) and each call of another law that has a lane version calls it with the lane
-index appended. The result is compiled ``inline="always"`` (it is only ever inlined into a
-lane loop, whose module is cached as usual) with the law's fast-math flags and
-``error_model="numpy"`` (a division by zero gives inf/NaN instead of raising: numba's Python
-error model puts a branch and an exception path on every division, which stops the
-vectoriser). ``tests/test_kernel.py`` checks the lane form equal to the scalar one bit for bit.
+:func:`lane_version` writes that second form from the law's own source, so that there is one
+hand-written law: each subscript of a named array parameter gets the lane's offset (``a[i]``
+-> ``a[(i) * width + _lane]``) and each call of another law that has a lane version calls that
+one with the lane index appended. The result is compiled ``inline="always"`` (it is only ever
+inlined into a lane loop, whose own module is cached as usual) with ``error_model="numpy"``: a
+division by zero gives inf/NaN instead of raising, because numba's Python error model puts a
+branch and an exception path on every division, which stops the vectoriser. (Inlined code is
+compiled with the flags of the function it is inlined into: the lane loop must use the scalar
+law's fast-math flags and the numpy error model too.) ``tests/test_kernel.py`` checks the lane
+plant against the reference plant and the scalar compiled one.
 """
 
 from __future__ import annotations

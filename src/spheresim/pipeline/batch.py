@@ -189,23 +189,32 @@ def _run_one(p, c, r, x0, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf):
     """One step scenario; trajectories into xs (n, 9), vs (n, 3), refs (n, 9), tgts (n, 3)
     when ``rec``; running metrics into summ (7, 3); final state into xf (9,)."""
     x = x0.copy()
-    k1, k2, k3, k4, tmp = np.empty(9), np.empty(9), np.empty(9), np.empty(9), np.empty(9)
+    work = np.empty((5, 9))
     v = np.zeros(3)
     cs = np.zeros(N_CONTROLLER_STATE)
     st = np.zeros(N_PREFILTER_STATE)
+    ref = np.zeros((4, 3))
+    marks = np.empty((3, 3), np.int64)
+    # (prefilter_reset allocates: here, not in the loop compiled without reference counting)
+    _start(r[_R_PRE:_R_PRE + N_PREFILTER], x0, st, summ, marks[0], marks[1], marks[2])
+    _one_loop(p, c, r, x0, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf, x, work, v, cs,
+              st, ref, marks)
+
+
+# Without reference counting, as _lanes_loop below: the inlined tick takes its ~20 arrays as
+# arguments, and numba's inliner gives each a reference-count increment and decrement per tick
+# (measured: +20 % per step against the same tick written out in the loop).
+@nb.njit(cache=True, _nrt=False)
+def _one_loop(p, c, r, x0, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf, x, work, v, cs,
+              st, ref, marks):
     pre = r[_R_PRE:_R_PRE + N_PREFILTER]
-    tgt, rq, rqd, rqdd = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
-    last_out = np.empty(3, np.int64)
-    seg_first = np.empty(3, np.int64)
-    seg_last = np.empty(3, np.int64)
-    _start(pre, x0, st, summ, last_out, seg_first, seg_last)
     h = dt / substeps
     for k in range(n):
-        _control_tick(p, c, r, pre, x, k, dt, rec, xs, vs, refs, tgts, summ, st, cs, tgt, rq,
-                      rqd, rqdd, v, last_out, seg_first, seg_last)
+        _control_tick(p, c, r, pre, x, k, dt, rec, xs, vs, refs, tgts, summ, st, cs, ref[0],
+                      ref[1], ref[2], ref[3], v, marks[0], marks[1], marks[2])
         if k < n - 1:
-            _rk4_inplace(x, v, p, h, substeps, k1, k2, k3, k4, tmp)
-    _finish(r, x, dt, n, summ, last_out, seg_first, seg_last, xf)
+            _rk4_inplace(x, v, p, h, substeps, work[0], work[1], work[2], work[3], work[4])
+    _finish(r, x, dt, n, summ, marks[0], marks[1], marks[2], xf)
 
 
 @nb.njit(cache=True)
@@ -226,6 +235,11 @@ def _run_lanes(ps, cs, rs, x0s, lo, dt, n, substeps, rec, xs, vs, refs, tgts, su
     st = np.zeros((LANES, N_PREFILTER_STATE))
     ref = np.zeros((LANES, 4, 3))
     marks = np.empty((LANES, 3, 3), np.int64)
+    # (prefilter_reset allocates: here, not in the loop compiled without reference counting)
+    for lane in range(min(LANES, ps.shape[0] - lo)):
+        b = lo + lane
+        _start(rs[b, _R_PRE:_R_PRE + N_PREFILTER], x0s[b], st[lane], summ[b], marks[lane, 0],
+               marks[lane, 1], marks[lane, 2])
     _lanes_loop(ps, cs, rs, x0s, lo, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf, y, vl,
                 pl, work, x, v, cst, st, ref, marks)
 
@@ -233,16 +247,12 @@ def _run_lanes(ps, cs, rs, x0s, lo, dt, n, substeps, rec, xs, vs, refs, tgts, su
 # Without reference counting (``_nrt=False``): the loop takes a dozen row views per scenario
 # and tick, and their reference counts (atomic increments and decrements, not removed by numba's
 # pruning here) cost more than the controller itself. The views never outlive the call; every
-# array is allocated by the caller.
+# array is allocated by the caller, and nothing called from here may allocate (numba compiles
+# the callees without reference counting too).
 @nb.njit(cache=True, _nrt=False)
 def _lanes_loop(ps, cs, rs, x0s, lo, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf, y, vl,
                 pl, work, x, v, cst, st, ref, marks):
     nl = min(LANES, ps.shape[0] - lo)
-    for lane in range(nl):
-        b = lo + lane
-        mk = marks[lane]
-        _start(rs[b, _R_PRE:_R_PRE + N_PREFILTER], x0s[b], st[lane], summ[b], mk[0], mk[1],
-               mk[2])
     h = dt / substeps
     for k in range(n):
         for lane in range(nl):
