@@ -118,6 +118,8 @@ def test_lane_blocks_of_dc_machines_equal_single_runs(batch_and_singles):
     order = dc * (LANES // len(dc) + 2)
     assert len(order) > LANES and len(order) % LANES != 0
     res = simulate_batch([cases[i] for i in order])
+    alone = simulate_batch([cases[dc[0]]])  # a batch of one: the scalar loop
+    np.testing.assert_array_equal(res.x[0], alone.x[0])  # bit for bit, as a Dask sweep needs
     for k, i in enumerate(order):
         run, ref = res.run(k), singles[i]
         for name in ("x", "v", "q_ref", "qd_ref"):

@@ -98,10 +98,9 @@ def test_lane_rates_equal_the_reference_plant():
         got = out[b::LANES]
         want = plants[b % len(plants)].derivatives(xs[b], vs[b])
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9, err_msg=f"lane {b}")
-        # and the compiled scalar plant, to a few units in the last place (the vectorised
-        # code may fuse other multiply-adds)
-        np.testing.assert_allclose(got, derivatives(xs[b], vs[b], rows[b]), rtol=1e-14,
-                                   atol=1e-12, err_msg=f"lane {b}")
+        # and the compiled scalar plant bit for bit (the same IEEE operations, vectorised)
+        np.testing.assert_array_equal(got, derivatives(xs[b], vs[b], rows[b]),
+                                      err_msg=f"lane {b}")
 
 
 def test_rk4_batch_of_mixed_plants_and_partial_blocks_matches_reference():
@@ -119,6 +118,9 @@ def test_rk4_batch_of_mixed_plants_and_partial_blocks_matches_reference():
     for b in range(b_total):
         want = plants[which[b]].step(xs[b], vs[b], 1e-3, 20)
         np.testing.assert_allclose(out[b], want, rtol=1e-10, atol=1e-10, err_msg=f"row {b}")
+        # a scenario's result does not depend on the block it ran in
+        np.testing.assert_array_equal(out[b], FastPlant.from_plant(plants[which[b]]).step(
+            xs[b], vs[b], 1e-3, 20), err_msg=f"row {b}")
 
 
 def test_lane_version_adds_the_lane_index_and_rejects_slices():

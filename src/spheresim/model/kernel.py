@@ -8,9 +8,9 @@ the scenarios in parallel over the cores (``numba.prange``).
 
 Why numba rather than numpy over a batch axis: measured on this model, a vectorised numpy step
 costs ~40 µs of interpreter overhead per call however small the batch, while the compiled RK4
-step is ~0.36 µs per scenario (see docs/performance.md). The arithmetic may fuse multiply-adds
-(``fastmath={"contract"}``, no reassociation): results differ from the reference plant in the
-last bits only. :mod:`spheresim.pipeline.batch` runs whole closed loops on these functions.
+step is ~0.36 µs per scenario (see docs/performance.md). Plain IEEE arithmetic (no fast-math
+flags: see ``_FM``), so the scalar step and the lane blocks agree bit for bit.
+:mod:`spheresim.pipeline.batch` runs whole closed loops on these functions.
 """
 
 from __future__ import annotations
@@ -124,9 +124,12 @@ def is_coupled(p):
     return p[_COUPLED] != 0.0
 
 
-#: LLVM fast-math flags of the plant's arithmetic: fused multiply-add only (results differ from
-#: the reference in the last bits; no reassociation, NaN/inf semantics kept).
-_FM = {"contract"}
+#: LLVM fast-math flags of the plant's arithmetic: none. (Fused multiply-adds, ``{"contract"}``,
+#: were used until the lane blocks: LLVM fuses other pairs in vectorised code than in scalar code,
+#: so a scenario's result depended in the last bits on whether it ran in a lane block or alone,
+#: and a sweep split over Dask workers no longer equalled the local one bit for bit. Without
+#: contraction every lane does exactly the scalar law's IEEE operations.)
+_FM: set[str] = set()
 
 @nb.njit(cache=True, inline="always", fastmath=_FM)
 def _jv(p, off, a0, a1, a2):

@@ -113,6 +113,10 @@ _SUMMARY = ("peak_shaft_torque_Nm", "peak_current_A", "peak_voltage_V",
 #: the lane loop more than the state-feedback law.
 _control_step = nb.njit(inline="always")(control_step.py_func)
 
+#: numba options of the scenario loops compiled without reference counting (``_nrt`` is a
+#: numba option its type stubs do not list).
+_NO_REFCOUNT: dict[str, Any] = {"cache": True, "_nrt": False}
+
 @nb.njit(cache=True, inline="always")
 def _start(pre, x0, st, summ, last_out, seg_first, seg_last):
     """A step scenario's running state at its start (the prefilter at rest at ``x0``)."""
@@ -204,7 +208,7 @@ def _run_one(p, c, r, x0, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf):
 # Without reference counting, as _lanes_loop below: the inlined tick takes its ~20 arrays as
 # arguments, and numba's inliner gives each a reference-count increment and decrement per tick
 # (measured: +20 % per step against the same tick written out in the loop).
-@nb.njit(cache=True, _nrt=False)
+@nb.njit(**_NO_REFCOUNT)
 def _one_loop(p, c, r, x0, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf, x, work, v, cs,
               st, ref, marks):
     pre = r[_R_PRE:_R_PRE + N_PREFILTER]
@@ -249,7 +253,7 @@ def _run_lanes(ps, cs, rs, x0s, lo, dt, n, substeps, rec, xs, vs, refs, tgts, su
 # pruning here) cost more than the controller itself. The views never outlive the call; every
 # array is allocated by the caller, and nothing called from here may allocate (numba compiles
 # the callees without reference counting too).
-@nb.njit(cache=True, _nrt=False)
+@nb.njit(**_NO_REFCOUNT)
 def _lanes_loop(ps, cs, rs, x0s, lo, dt, n, substeps, rec, xs, vs, refs, tgts, summ, xf, y, vl,
                 pl, work, x, v, cst, st, ref, marks):
     nl = min(LANES, ps.shape[0] - lo)
