@@ -269,10 +269,15 @@ def thesis_section(*, repeats: int) -> dict:
 
 
 def tick_section(machine, *, duration_s: float) -> dict:
-    """Per-tick compute of the full pipeline on fly-like ticks: at every source sample (100 Hz)
-    cueing -> IK -> shaping, at every 1 kHz tick the controller and one plant step, as
-    :func:`spheresim.pipeline.fly.fly` does; each tick timed alone (fetching the sample from the
-    recorded trace, the source's part, is left out and reported apart)."""
+    """Per-tick compute of the full pipeline as the real-time loop splits it: at every source
+    sample (100 Hz) cueing -> IK -> shaping (the front end, which the loop runs in its worker
+    process one sample ahead: timed per sample, apart), at every 1 kHz tick the playback of the
+    shaped segment, the controller and one plant step, each tick timed alone. Two variants:
+    ``compiled`` (one compiled call for controller and plant, ``CompiledLoop``) and ``blocks``
+    (the controller block and the plant block called one after the other from Python, as a
+    reader would write the loop). Also given: the ticks with the front end counted inline on
+    the first tick after each sample (``tick_*_front_inline_us_p99``, as ``fly`` runs them in
+    one thread), and fetching the sample from the recorded trace (the source's part)."""
     from spheresim.control.base import Reference
     from spheresim.control.factory import make_controller
     from spheresim.control.shaping import AxisLimits
@@ -285,7 +290,7 @@ def tick_section(machine, *, duration_s: float) -> dict:
     h = 1e-3
     out: dict = {"tick_maneuver": f"barrel-roll {duration_s:g} s",
                  "tick_controller": "computed-torque"}
-    for variant in ("python", "compiled"):
+    for variant in ("blocks", "compiled"):
         # The pipeline's own front half (cueing, IK, shaping) and, compiled, its back half.
         fe = FrontEnd(AxisLimits.from_machine(machine), cueing="attitude")
         q0 = fe.reset(trace.sample(0)).q_target
@@ -294,7 +299,7 @@ def tick_section(machine, *, duration_s: float) -> dict:
         loop = CompiledLoop(plant, ctl)
         x = np.concatenate([q0, np.zeros(6)])
         t = np.asarray(trace.t_s)
-        ticks, front, fetch = [], [], []
+        ticks, inline, front, fetch = [], [], [], []
         for k in range(1, len(t) - 1):
             a = time.perf_counter()
             smp = trace.sample(k)
@@ -312,7 +317,7 @@ def tick_section(machine, *, duration_s: float) -> dict:
                 tau = m * hh
                 q_r = q_s + qd_s * tau + 0.5 * qdd_s * tau * tau
                 qd_r = qd_s + qdd_s * tau
-                if variant == "python":
+                if variant == "blocks":
                     ref = Reference(q=q_r, qd=qd_r, qdd=qdd_s)
                     v = plant.motors.applied_voltage(ctl.step(t[k] + tau, x, ref, hh))
                     x = plant.step(x, v, hh, 1)
@@ -320,7 +325,8 @@ def tick_section(machine, *, duration_s: float) -> dict:
                     xn, v = loop.tick(x, q_r, qd_r, qdd_s, hh)
                     x = xn.copy()
                 t2 = time.perf_counter()
-                ticks.append((t2 - t1) + (c - b if m == 0 else 0.0))
+                ticks.append(t2 - t1)
+                inline.append((t2 - t1) + (c - b if m == 0 else 0.0))
         us = np.array(ticks) * 1e6
         fr = np.array(front) * 1e6
         out[f"tick_{variant}_us_p50"] = float(np.percentile(us, 50))
@@ -328,8 +334,8 @@ def tick_section(machine, *, duration_s: float) -> dict:
         out[f"tick_{variant}_us_max"] = float(us.max())
         out[f"front_{variant}_us_p50"] = float(np.percentile(fr, 50))
         out[f"front_{variant}_us_p99"] = float(np.percentile(fr, 99))
-        ctl_only = us.reshape(-1)[np.arange(len(us)) % 10 != 0] if len(us) >= 10 else us
-        out[f"tick_{variant}_control_only_us_p99"] = float(np.percentile(ctl_only, 99))
+        out[f"tick_{variant}_front_inline_us_p99"] = float(np.percentile(
+            np.array(inline) * 1e6, 99))
         out["sample_fetch_us_p50"] = float(np.percentile(np.array(fetch) * 1e6, 50))
     out["tick_us_p50"] = out["tick_compiled_us_p50"]
     out["tick_us_p99"] = out["tick_compiled_us_p99"]
@@ -450,7 +456,7 @@ def run(*, quick: bool, machine_name: str = "as-built", progress=None) -> dict:
         "batch_20x_mujoco": res["batch_vs_mujoco"] >= 20.0,
         "thesis_scenario_under_20_ms": res["thesis_scenario_wall_ms"] < 20.0,
         "cold_start_under_2_s": res["cold_start_thesis_scenario_s"] < 2.0,
-        "tick_p99_under_100_us": res["tick_us_p99"] < 100.0,
+        "tick_p99_under_20_us": res["tick_us_p99"] < 20.0,
     }
     return res
 
@@ -502,14 +508,15 @@ def _table(res: dict):
          f"{res['cold_start_thesis_scenario_s']:.2f} s",
          f"< 2 s: {ok(g['cold_start_under_2_s'])}"),
         ("cold start, spheresim --help", f"{res['cold_start_cli_help_s']:.2f} s", ""),
-        ("full-pipeline tick p50 / p99 (compiled controller + plant)",
+        ("full-pipeline 1 kHz tick p50 / p99 (playback, compiled controller + plant)",
          f"{res['tick_compiled_us_p50']:.1f} / {res['tick_compiled_us_p99']:.1f} us",
-         f"p99 < 100 us: {ok(g['tick_p99_under_100_us'])}"),
-        ("  control-only ticks p99", f"{res['tick_compiled_control_only_us_p99']:.1f} us", ""),
-        ("  cueing + IK + shaping (per sample) p50 / p99",
+         f"p99 < 20 us: {ok(g['tick_p99_under_20_us'])}"),
+        ("  front end per sample, in the worker (cueing + IK + shaping) p50 / p99",
          f"{res['front_compiled_us_p50']:.0f} / {res['front_compiled_us_p99']:.0f} us", ""),
-        ("full-pipeline tick p50 / p99 (Python controller, as fly.py)",
-         f"{res['tick_python_us_p50']:.1f} / {res['tick_python_us_p99']:.1f} us", ""),
+        ("  ticks with the front end inline (one thread, as fly), p99",
+         f"{res['tick_compiled_front_inline_us_p99']:.1f} us", ""),
+        ("full-pipeline tick p50 / p99 (controller and plant blocks called from Python)",
+         f"{res['tick_blocks_us_p50']:.1f} / {res['tick_blocks_us_p99']:.1f} us", ""),
         ("batch closed loop vs MuJoCo rollout", f"{res['batch_vs_mujoco']:.1f}x",
          f">= 20x: {ok(g['batch_20x_mujoco'])}"),
     ):
