@@ -11,15 +11,10 @@ import numpy as np
 import pytest
 
 from spheresim.model.kinematics import rot_x, rot_z
-from spheresim.model.machine import AXES, load_machine
+from spheresim.model.machine import AXES
 from spheresim.pipeline.fly import fly
 from spheresim.sources import JSBSimSource, collect, list_maneuvers
 from spheresim.sources.csv_source import CSVSource
-
-
-@pytest.fixture(scope="module")
-def machine():
-    return load_machine("as-built")
 
 
 @pytest.fixture(scope="module")

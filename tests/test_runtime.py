@@ -33,11 +33,6 @@ FAST = SupervisorConfig(soft_start_s=0.5, resume_soft_start_s=0.3, home_rate_fra
 
 
 @pytest.fixture(scope="module")
-def machine():
-    return load_machine("as-built")
-
-
-@pytest.fixture(scope="module")
 def roll_trace():
     """An F-16 aileron roll, the first 8 s (the roll starts after ~2 s)."""
     return collect(JSBSimSource("aileron-roll", duration_s=8.0))

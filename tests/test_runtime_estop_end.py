@@ -8,14 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from spheresim.model.machine import load_machine
 from spheresim.runtime import FakeClock, PacedTraceSource, RealTimeLoop, SimDrive, SupervisorConfig
 from spheresim.sources import CSVSource, collect
-
-
-@pytest.fixture(scope="module")
-def machine():
-    return load_machine("as-built")
 
 
 @pytest.fixture(scope="module")

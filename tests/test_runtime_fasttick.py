@@ -17,25 +17,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchronization, Trajectory
 
-from spheresim.model.machine import load_machine
 from spheresim.runtime import FakeClock, PacedTraceSource, RealTimeLoop, SupervisorConfig, rtcore
 from spheresim.runtime.log import RunLog, read_log
 from spheresim.runtime.paths import HomePath, SoftStart
-from spheresim.runtime.supervisor import Supervisor
 from spheresim.sources.base import FlightTrace, euler321_to_R
 
 FAST = SupervisorConfig(soft_start_s=0.5, resume_soft_start_s=0.3, home_rate_fraction=1.0,
                         home_accel_fraction=0.5, standstill_timeout_s=2.0)
-
-
-@pytest.fixture(scope="module")
-def machine():
-    return load_machine("as-built")
-
-
-@pytest.fixture(scope="module")
-def sup(machine):
-    return Supervisor(machine, period_s=1e-3)
 
 
 def _trace(duration_s=12.0, rate_hz=100.0):

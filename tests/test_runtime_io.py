@@ -17,7 +17,6 @@ import zlib
 import numpy as np
 import pytest
 
-from spheresim.model.machine import load_machine
 from spheresim.runtime import (
     COLUMNS,
     FakeClock,
@@ -36,11 +35,6 @@ from spheresim.sources.base import FlightTrace, euler321_to_R
 
 FAST = SupervisorConfig(soft_start_s=0.5, resume_soft_start_s=0.3, home_rate_fraction=1.0,
                         home_accel_fraction=0.5)
-
-
-@pytest.fixture(scope="module")
-def machine():
-    return load_machine("as-built")
 
 
 def trace(duration_s=3.0, rate_hz=100.0):

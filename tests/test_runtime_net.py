@@ -21,7 +21,6 @@ from test_live_sources import F32, build_fg  # the tests' own, independent packe
 from test_runtime_io import FAST, trace  # the runtime tests' fast config and test flight
 
 from spheresim.errors import InputError, SourceError
-from spheresim.model.machine import load_machine
 from spheresim.runtime import (
     FakeClock,
     LoopbackMotorController,
@@ -47,11 +46,6 @@ FLOODER = textwrap.dedent("""
             pass
     print("done", flush=True)
 """)
-
-
-@pytest.fixture(scope="module")
-def machine():
-    return load_machine("as-built")
 
 
 def flooder(port, n, payload="junk junk junk"):

@@ -19,7 +19,6 @@ from hypothesis import strategies as st
 
 from spheresim.control.base import Reference
 from spheresim.control.factory import make_controller
-from spheresim.model.machine import load_machine
 from spheresim.runtime import FakeClock, PacedTraceSource, RealTimeLoop, SimDrive
 from spheresim.runtime.paths import (
     JERK_CAP_RAD_S3,
@@ -32,17 +31,6 @@ from spheresim.runtime.supervisor import Supervisor, SupervisorConfig
 from spheresim.sources import CSVSource, collect
 
 TWO_PI = 2.0 * math.pi
-
-
-@pytest.fixture(scope="module")
-def machine():
-    return load_machine("as-built")
-
-
-@pytest.fixture(scope="module")
-def sup(machine):
-    """A supervisor of the as-built machine with the default configuration (its limits)."""
-    return Supervisor(machine, period_s=1e-3)
 
 
 def sample(path, n=3001):

@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from spheresim.errors import InputError
-from spheresim.model.machine import AXES, load_machine
+from spheresim.model.machine import AXES
 from spheresim.runtime import rtcore
 from spheresim.runtime.clock import measure_floor
 from spheresim.runtime.limits import CommandLimiter, ReferenceGuard, SafetyLimits
@@ -29,16 +29,6 @@ from spheresim.runtime.log import (
 )
 from spheresim.runtime.rtenv import RealTimeEnvironment, sleeping_pacing
 from spheresim.runtime.supervisor import Supervisor, SupervisorConfig
-
-
-@pytest.fixture(scope="module")
-def machine():
-    return load_machine("as-built")
-
-
-@pytest.fixture(scope="module")
-def sup(machine):
-    return Supervisor(machine, period_s=1e-3)
 
 
 # --------------------------------------------------------------------------------------------

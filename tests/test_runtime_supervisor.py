@@ -12,7 +12,6 @@ from hypothesis import strategies as st
 
 from spheresim.control.base import Reference
 from spheresim.control.factory import make_controller
-from spheresim.model.machine import load_machine
 from spheresim.runtime import (
     STATES,
     TRANSITIONS,
@@ -29,11 +28,6 @@ from spheresim.runtime.paths import HomePath, KinematicLimits, SoftStart, neares
 from spheresim.sources.base import FlightSample, euler321_to_R
 
 TWO_PI = 2 * math.pi
-
-
-@pytest.fixture(scope="module")
-def machine():
-    return load_machine("as-built")
 
 
 # --------------------------------------------------------------------------------------------

@@ -519,19 +519,9 @@ class RealTimeLoop:
         port = self.port
         if port is not None:
             port.step_done(sup.state)
-        v = self._vfast
-        try:
-            if sup.estop_requested:
-                v = self._zeros
-                self.drive.brake()
-            elif self._sim_drive is not None:
-                self._sim_drive.write_limited(v)
-            else:
-                self.drive.write(v)
-        except Exception as exc:
-            self._exceptions["drive"] = self._exceptions.get("drive", 0) + 1
-            self._event(t, "exception", block="drive", error=repr(exc)[:300])
-            sup.estop(f"drive write failed: {exc!r}"[:200])
+        brake = sup.estop_requested
+        v = self._zeros if brake else self._vfast
+        self._drive_out(t, v, brake=brake, limited=True)
         self._v_last[:] = v
         self._out_last = out
         self._fb_last = fb if fb is not None else self._fb_sim
@@ -692,7 +682,7 @@ class RealTimeLoop:
 
     def _send(self, t: float, out: SupervisorOutput | None, v_raw: np.ndarray, fb) -> None:
         """The command through the limiter to the drive (or the brake)."""
-        sup, drive = self.supervisor, self.drive
+        sup = self.supervisor
         try:
             v = sup.limit_command(v_raw, out) if out is not None else self._zeros
         except Exception as exc:
@@ -704,18 +694,26 @@ class RealTimeLoop:
             brake = True
         else:
             brake = False
-        try:
-            if brake:
-                drive.brake()
-            else:
-                drive.write(v)
-        except Exception as exc:
-            self._exceptions["drive"] = self._exceptions.get("drive", 0) + 1
-            self._event(t, "exception", block="drive", error=repr(exc)[:300])
-            sup.estop(f"drive write failed: {exc!r}"[:200])
+        self._drive_out(t, v, brake=brake)
         self._v_last[:] = v
         self._out_last = out
         self._fb_last = fb
+
+    def _drive_out(self, t: float, v: np.ndarray, *, brake: bool, limited: bool = False
+                   ) -> None:
+        """The tick's command ``v`` (V) to the drive, or its brake; a drive that fails e-stops.
+        ``limited``: ``v`` is the limiter's own array (the simulated drive takes it as is)."""
+        try:
+            if brake:
+                self.drive.brake()
+            elif limited and self._sim_drive is not None:
+                self._sim_drive.write_limited(v)
+            else:
+                self.drive.write(v)
+        except Exception as exc:
+            self._exceptions["drive"] = self._exceptions.get("drive", 0) + 1
+            self._event(t, "exception", block="drive", error=repr(exc)[:300])
+            self.supervisor.estop(f"drive write failed: {exc!r}"[:200])
 
     def _row(self, t: float, tick_us: float) -> np.ndarray:
         """This tick's log row ((ROW_WIDTH,) float64 in the loop's own buffer, valid until the
