@@ -140,6 +140,7 @@ def test_the_source_values_are_jsbsims_attitude(flown):
     assert np.ptp(got[ok, 0]) > math.radians(60.0)
 
 
+@pytest.mark.slow  # real time on a real socket: the tracking lag depends on the machine's speed
 def test_the_pilot_feels_the_aircrafts_up_while_live(flown):
     _, loop, _, _, _ = flown
     h = loop.history()
