@@ -20,6 +20,11 @@ from spheresim.runtime import RealTimeLoop, SupervisorConfig
 from spheresim.sources.base import euler321_to_R
 from spheresim.sources.live import open_live_source
 
+# Real time on a real socket: what arrives and how closely the rings follow depend on the
+# machine's speed (a fresh clone compiling numba code during the flight dropped 146 datagrams),
+# which the default suite must not (issue 11, point 7). Run with -m slow.
+pytestmark = pytest.mark.slow
+
 FAST = SupervisorConfig(soft_start_s=0.5, resume_soft_start_s=0.3, home_rate_fraction=1.0,
                         home_accel_fraction=0.5)
 
@@ -140,7 +145,6 @@ def test_the_source_values_are_jsbsims_attitude(flown):
     assert np.ptp(got[ok, 0]) > math.radians(60.0)
 
 
-@pytest.mark.slow  # real time on a real socket: the tracking lag depends on the machine's speed
 def test_the_pilot_feels_the_aircrafts_up_while_live(flown):
     _, loop, _, _, _ = flown
     h = loop.history()
