@@ -199,6 +199,32 @@ def test_compiled_tick_equals_the_blocks_stepped_apart(machines):
         np.testing.assert_allclose(xc, x, rtol=1e-9, atol=1e-9)
 
 
+def test_compiled_play_flies_the_segment_quadratic_as_the_blocks(machines):
+    # CompiledLoop.play (the playback of a shaped segment, controller, clip and plant in one
+    # call, in place) against the blocks fed the segment's quadratic written out here.
+    m = machines["model-1 offset payload"]
+    plant = FastPlant.from_machine(m)
+    rng = np.random.default_rng(5)
+    for name in ("lqr", "computed-torque"):
+        ctl, _ = build_controller(m, name, {"digital": True}, dt_s=1e-3)
+        loop = CompiledLoop(plant, ctl)
+        ctl.reset()
+        x = np.array([0.1, 0.2, -0.1, 0, 0, 0, 0, 0, 0.0])
+        xc = x.copy()
+        for _ in range(20):
+            seg = np.array([x[:3] + rng.normal(0, 0.01, 3), rng.normal(0, 0.3, 3),
+                            rng.normal(0, 2.0, 3)])
+            for m_ in range(10):
+                tau = m_ * 1e-3
+                ref = Reference(seg[0] + seg[1] * tau + 0.5 * seg[2] * tau**2,
+                                seg[1] + seg[2] * tau, seg[2])
+                v = plant.motors.applied_voltage(ctl.step(0.0, x, ref, 1e-3))
+                x = plant.step(x, v, 1e-3)
+                vc = loop.play(xc, seg, tau, 1e-3)
+                np.testing.assert_allclose(vc, v, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(xc, x, rtol=1e-9, atol=1e-9)
+
+
 def test_maneuver_batch_equals_fly():
     from spheresim.pipeline.fly import fly
     from spheresim.sources import JSBSimSource, collect

@@ -348,7 +348,12 @@ def test_a_crash_loses_at_most_the_last_100_ms_of_log(tmp_path):
                         t0_ns = e["clock_t0_ns"]
             assert child.poll() is None, err.read_text()
         assert t0_ns is not None, "the child never started its loop"
-        time.sleep(1.2)
+        # Kill it once it has logged a second of ticks (not after a fixed wall time: on a
+        # loaded machine the child may take longer to get there).
+        while time.monotonic() < deadline and (
+                not path.exists() or path.read_bytes().count(b"\n") < 1000):
+            time.sleep(0.05)
+            assert child.poll() is None, err.read_text()
         kill_ns = time.perf_counter_ns()  # the same CLOCK_MONOTONIC as the child's clock
         os.kill(child.pid, signal.SIGKILL)
         child.wait(10)

@@ -280,7 +280,7 @@ def tick_section(machine, *, duration_s: float) -> dict:
     one thread), and fetching the sample from the recorded trace (the source's part)."""
     from spheresim.control.base import Reference
     from spheresim.control.factory import make_controller
-    from spheresim.control.shaping import AxisLimits
+    from spheresim.control.shaping import AxisLimits, segment_point
     from spheresim.model.kernel import FastPlant
     from spheresim.pipeline.batch import CompiledLoop
     from spheresim.pipeline.front import FrontEnd
@@ -298,6 +298,7 @@ def tick_section(machine, *, duration_s: float) -> dict:
         plant = FastPlant.from_machine(machine)
         loop = CompiledLoop(plant, ctl)
         x = np.concatenate([q0, np.zeros(6)])
+        played = np.zeros((3, 3))
         t = np.asarray(trace.t_s)
         ticks, inline, front, fetch = [], [], [], []
         for k in range(1, len(t) - 1):
@@ -310,20 +311,19 @@ def tick_section(machine, *, duration_s: float) -> dict:
             c = time.perf_counter()
             fetch.append(b - a)
             front.append(c - b)
+            seg = np.array([q_s, qd_s, qdd_s])  # the segment the worker hands the loop
             sub = max(1, int(round(dt_src / h)))
             hh = dt_src / sub
             for m in range(sub):
                 t1 = time.perf_counter()
                 tau = m * hh
-                q_r = q_s + qd_s * tau + 0.5 * qdd_s * tau * tau
-                qd_r = qd_s + qdd_s * tau
                 if variant == "blocks":
-                    ref = Reference(q=q_r, qd=qd_r, qdd=qdd_s)
+                    segment_point(seg, tau, 1.0, played)
+                    ref = Reference(q=played[0], qd=played[1], qdd=played[2])
                     v = plant.motors.applied_voltage(ctl.step(t[k] + tau, x, ref, hh))
                     x = plant.step(x, v, hh, 1)
                 else:
-                    xn, v = loop.tick(x, q_r, qd_r, qdd_s, hh)
-                    x = xn.copy()
+                    loop.play(x, seg, tau, hh)
                 t2 = time.perf_counter()
                 ticks.append(t2 - t1)
                 inline.append((t2 - t1) + (c - b if m == 0 else 0.0))

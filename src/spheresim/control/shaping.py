@@ -334,6 +334,25 @@ def shaper_segment(s, st, tgt, dt, tol, seg, cap) -> bool:
     return True
 
 
+@nb.njit(cache=True, inline="always")
+def segment_value(q0: float, v0: float, a: float, tau: float, r: float) -> tuple:
+    """The playback of one axis of a shaped segment (start angle ``q0`` rad, start rate ``v0``
+    rad/s, constant acceleration ``a`` rad/s², in the segment's own time) at ``tau`` s into it,
+    played at speed ``r``: angle, rate and acceleration in loop time, ``q0 + v0 tau + a tau²/2``,
+    ``r (v0 + a tau)``, ``r² a``. The one copy of this law: the real-time playback
+    (:func:`segment_point`), the batch engine's loop and the benchmark's tick call it."""
+    return q0 + v0 * tau + 0.5 * a * tau * tau, r * (v0 + a * tau), (r * r) * a
+
+
+@nb.njit(cache=True)
+def segment_point(seg: np.ndarray, tau: float, r: float, out: np.ndarray) -> None:
+    """A shaped segment ``seg`` (3, 3: start angles, start rates, accelerations, as
+    :func:`shaper_segment` writes it) played at ``tau`` s into it at speed ``r``: ``out`` (3, 3)
+    gets the angles (rad), rates (rad/s) and accelerations (rad/s²) of :func:`segment_value`."""
+    for j in range(3):
+        out[0, j], out[1, j], out[2, j] = segment_value(seg[0, j], seg[1, j], seg[2, j], tau, r)
+
+
 @nb.njit(cache=True)
 def axis_accel(e: float, w: float, v: float, amax: float, vmax: float, h: float) -> float:
     """Acceleration for one step of one axis (compiled; :func:`shaper_step` and the runtime's

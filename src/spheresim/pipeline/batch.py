@@ -56,7 +56,7 @@ from ..control.reference import (
     prefilter_step,
 )
 from ..control.registry import CONTROLLERS, controller_info
-from ..control.shaping import N_SHAPER
+from ..control.shaping import N_SHAPER, segment_value
 from ..cueing import DEFAULT_CUEING
 from ..errors import InputError
 from ..model.actuators import command_clip, shaft_torque
@@ -327,10 +327,8 @@ def _fly_one(p, c, smp, h, xs, vs):
         for m in range(sub):
             tau = m * hh
             for j in range(3):
-                q_s, qd_s, qdd_s = smp[k, 1 + j], smp[k, 4 + j], smp[k, 7 + j]
-                rq[j] = q_s + qd_s * tau + 0.5 * qdd_s * tau * tau
-                rqd[j] = qd_s + qdd_s * tau
-                rqdd[j] = qdd_s
+                rq[j], rqd[j], rqdd[j] = segment_value(smp[k, 1 + j], smp[k, 4 + j],
+                                                       smp[k, 7 + j], tau, 1.0)
             control_step(c, x, rq, rqd, rqdd, hh, cs, v)
             for j in range(3):
                 v[j] = command_clip(p, actuator_offset(j), v[j])
@@ -360,6 +358,20 @@ def _tick(p, c, x, rq, rqd, rqdd, dt, cs, out_x, out_v):
     for i in range(9):
         out_x[i] = x[i]
     _rk4_inplace(out_x, out_v, p, dt, 1, k1, k2, k3, k4, tmp)
+
+
+@nb.njit(cache=True)
+def _play_tick(p, c, x, seg, tau, dt, cs, ref, v, work):
+    """One real-time tick from a shaped segment, in place and allocation-free: the segment's
+    playback at ``tau`` s into it (into ``ref`` (3, 3)), the controller, the drive clip and one
+    RK4 step of ``dt`` s of the plant state ``x`` (9,); ``work`` (5, 9) is the RK4's scratch."""
+    for j in range(3):
+        ref[0, j], ref[1, j], ref[2, j] = segment_value(seg[0, j], seg[1, j], seg[2, j], tau,
+                                                        1.0)
+    control_step(c, x, ref[0], ref[1], ref[2], dt, cs, v)
+    for j in range(3):
+        v[j] = command_clip(p, actuator_offset(j), v[j])
+    _rk4_inplace(x, v, p, dt, 1, work[0], work[1], work[2], work[3], work[4])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -806,6 +818,8 @@ class CompiledLoop:
         self._cs = np.zeros(N_CONTROLLER_STATE)
         self._x = np.zeros(9)
         self._v = np.zeros(3)
+        self._ref = np.zeros((3, 3))
+        self._work = np.zeros((5, 9))
 
     def reset(self) -> None:
         """Clear the controller's state."""
@@ -817,3 +831,11 @@ class CompiledLoop:
         buffers reused by the next tick: copy them to keep them)."""
         _tick(self._p, self._c, x, q_ref, qd_ref, qdd_ref, dt, self._cs, self._x, self._v)
         return self._x, self._v
+
+    def play(self, x: np.ndarray, seg: np.ndarray, tau: float, dt: float) -> np.ndarray:
+        """One tick from a shaped segment ``seg`` (3, 3: start angles rad, start rates rad/s,
+        accelerations rad/s²) played ``tau`` s into it, as the real-time loop runs it: the
+        plant state ``x`` (9,) is advanced by ``dt`` s in place; returns the applied voltages
+        (3,) (a buffer reused by the next tick). One compiled call, no array made."""
+        _play_tick(self._p, self._c, x, seg, tau, dt, self._cs, self._ref, self._v, self._work)
+        return self._v

@@ -28,7 +28,7 @@ import numba as nb
 import numpy as np
 
 from ..control.compiled import control_step
-from ..control.shaping import axis_accel
+from ..control.shaping import axis_accel, segment_point
 from ..model.inverse_kinematics import rotation_defects
 from ..model.kernel import rk4_inplace
 from .states import MODES
@@ -238,21 +238,6 @@ def at_home(x: np.ndarray, home: np.ndarray, tol_rad: float, tol_rad_s: float) -
         if not (abs(x[j] - home[j]) <= tol_rad and abs(x[3 + j]) <= tol_rad_s):
             return False
     return True
-
-
-@nb.njit(cache=True)
-def segment_point(seg: np.ndarray, tau: float, r: float, out: np.ndarray) -> None:
-    """A shaped segment played at time ``tau`` into it, at speed ``r``.
-
-    ``seg`` (3, 3): start angle (rad), start rate (rad/s), constant acceleration (rad/s²) of
-    the segment, in the segment's own time. ``out`` (3, 3) is written with angle, rate and
-    acceleration in loop time: ``q0 + v0 tau + a tau²/2``, ``r (v0 + a tau)``, ``r² a``.
-    """
-    for j in range(3):
-        q0, v0, a = seg[0, j], seg[1, j], seg[2, j]
-        out[0, j] = q0 + v0 * tau + 0.5 * a * tau * tau
-        out[1, j] = r * (v0 + a * tau)
-        out[2, j] = (r * r) * a
 
 
 @nb.njit(cache=True)
