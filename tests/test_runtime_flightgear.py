@@ -22,7 +22,9 @@ from spheresim.sources.live import open_live_source
 
 # Real time on a real socket: what arrives and how closely the rings follow depend on the
 # machine's speed (a fresh clone compiling numba code during the flight dropped 146 datagrams),
-# which the default suite must not (issue 11, point 7). Run with -m slow.
+# which the default suite must not (issue 11, point 7). Run with -m slow. The default suite
+# flies the same JSBSim output over a real socket in lockstep with the fake clock instead:
+# test_runtime_flightgear_lockstep.py.
 pytestmark = pytest.mark.slow
 
 FAST = SupervisorConfig(soft_start_s=0.5, resume_soft_start_s=0.3, home_rate_fraction=1.0,
