@@ -5,8 +5,16 @@ The pipeline (see the package's modules): flight source -> motion cueing -> inve
 around it. Everything numeric about a machine lives in its description (:mod:`.model.machine`).
 """
 
-from .errors import InputError, MachineError, SourceError, SpheresimError
-from .model.machine import AXES, Machine, list_presets, load_machine
+from pathlib import Path as _Path
+
+from . import _numba_cache
+
+# Before any compiled function is defined: their on-disk cache is keyed on every spheresim
+# module they import, not only their own file (a stale inlined law must never run).
+_numba_cache.install(_Path(__file__).parent)
+
+from .errors import InputError, MachineError, SourceError, SpheresimError  # noqa: E402
+from .model.machine import AXES, Machine, list_presets, load_machine  # noqa: E402
 
 __all__ = [
     "AXES",
