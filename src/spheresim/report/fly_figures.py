@@ -250,10 +250,27 @@ def animate(res, path: Path, *, fps: int = 10, max_frames: int = 250) -> Path:
     north-east-up axes (fin red, on its top side). Both views share the mapping of DESIGN.md
     (base x = east, base z = north), so a nose-up pitch looks the same in both.
     """
+    from PIL import Image
+
+    frames = animation_frames(res, fps=fps, max_frames=max_frames)
+    images = [Image.fromarray(f, "RGBA") for f in frames]
+    images[0].save(str(path), save_all=True, append_images=images[1:],
+                   duration=round(1000 / fps), loop=0)
+    return path
+
+
+def animation_frames(res, *, fps: int = 10, max_frames: int = 250,
+                     blit: bool = True) -> list[np.ndarray]:
+    """The frames of :func:`animate`, each an (H, W, 4) uint8 RGBA image.
+
+    ``blit`` (the default) draws the still parts (axes, panes, ticks, legend) once and only the
+    moving ones (rings, seat, aircraft, title) on a copy of that background per frame, 10-20x
+    faster than drawing the whole figure each frame (``blit=False``, the reference the tests
+    compare it with): the 3D axes' ticks and labels were nearly all of a frame's cost.
+    """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
-    from matplotlib.animation import FuncAnimation, PillowWriter
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
@@ -261,7 +278,7 @@ def animate(res, path: Path, *, fps: int = 10, max_frames: int = 250) -> Path:
     step = max(1, round((len(t) / max(1.0, t[-1] - t[0])) / fps))
     idx = np.arange(0, len(t), step)[:max_frames]
     fig = Figure(figsize=(9, 4.6), dpi=80)
-    FigureCanvasAgg(fig)
+    canvas = FigureCanvasAgg(fig)
     ax1 = fig.add_subplot(1, 2, 1, projection="3d")
     ax2 = fig.add_subplot(1, 2, 2, projection="3d")
     diam = np.array([s.diameter for s in res.machine.spheres]) / 2
@@ -278,7 +295,7 @@ def animate(res, path: Path, *, fps: int = 10, max_frames: int = 250) -> Path:
     view = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
     p_mat = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
     lines1 = [ax1.plot([], [], [], color=c, lw=2, label=lab)[0]
-              for c, lab in zip(colors, labels)]
+              for c, lab in zip(colors, labels, strict=True)]
     facing = ax1.plot([], [], [], color="tab:red", lw=2.5, marker=">", markevery=[1],
                       label="pilot faces (cockpit forward)")[0]
     seat = ax1.plot([], [], [], color="k", lw=3, label="seat back (pilot's head up)")[0]
@@ -303,8 +320,10 @@ def animate(res, path: Path, *, fps: int = 10, max_frames: int = 250) -> Path:
     ax1.set_title("spheresim rings", fontsize=9)
     ax2.set_title("aircraft (fin red, on top)", fontsize=9)
     title = fig.suptitle("", fontsize=9)
+    moving = [(ax1, a) for a in (*lines1, facing, seat)] + [(ax2, ac), (ax2, nose),
+                                                            (None, title)]
 
-    def draw(k):
+    def update(k):
         rs = ring_orientations(res.q[k])
         for j in range(3):
             pts = view @ rs[j] @ (diam[j] * belts[j])
@@ -320,8 +339,26 @@ def animate(res, path: Path, *, fps: int = 10, max_frames: int = 250) -> Path:
         tip = to_view @ np.array([1.0, 0, 0])
         nose.set_data_3d([tip[0]], [tip[1]], [tip[2]])
         title.set_text(f"{res.trace.name}   t = {t[k]:5.1f} s")
-        return [*lines1, facing, seat, ac, nose, title]
 
-    anim = FuncAnimation(fig, draw, frames=idx, blit=False)
-    anim.save(str(path), writer=PillowWriter(fps=fps))
-    return path
+    out = []
+    if not blit:
+        for k in idx:
+            update(k)
+            canvas.draw()
+            out.append(np.array(canvas.buffer_rgba()))
+        return out
+    # The still parts once: animated artists are left out of a full draw. The axes' view
+    # never changes, so their projection (set by that draw) holds for every frame.
+    for _, a in moving:
+        a.set_animated(True)
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
+    for k in idx:
+        update(k)
+        canvas.restore_region(background)
+        for ax, a in moving:
+            if isinstance(a, Poly3DCollection):
+                a.do_3d_projection()
+            (ax or fig).draw_artist(a)
+        out.append(np.array(canvas.buffer_rgba()))
+    return out
