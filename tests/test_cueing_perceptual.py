@@ -225,7 +225,7 @@ def test_tuning_scores_a_flat_spin_as_reproduced():
     q = cue_target_quality(trace, m, PerceptualCueing())  # unlimited: the rate steps at once
     assert q.angular_velocity_still_deg_s > 10.0
     assert q.angular_velocity_ratio < 0.05 and q.sf_direction_error_deg == pytest.approx(0, abs=0.5)
-    q = cue_target_quality(trace, m, PerceptualCueing(limits=AxisLimits.from_machine(m)))
+    q = cue_target_quality(trace, m, PerceptualCueing(limits=AxisLimits.for_flight(m)))
     rows = tune("perceptual", {"onset_scale": [PerceptualParams().onset_scale]},
                 {"spin": trace}, m)
     assert rows[0]["ratios"]["spin"][2] == pytest.approx(q.mean_ratio, rel=1e-9)

@@ -137,7 +137,7 @@ def _readable_flight(trace, machine, controller, h=1e-3):
     t = np.asarray(trace.t_s)
     first = cue.reset(trace.sample(0))
     q0 = joint_angles(first.R_BI)
-    ik, shaper = InverseKinematics(q0), ReferenceShaper(AxisLimits.from_machine(machine), q0)
+    ik, shaper = InverseKinematics(q0), ReferenceShaper(AxisLimits.for_flight(machine), q0)
     x = np.concatenate([q0, np.zeros(6)])
     xs, vs = np.zeros((len(t), 9)), np.zeros((len(t), 3))
     for k in range(len(t) - 1):
@@ -167,3 +167,30 @@ def test_the_compiled_pipeline_flies_as_the_readable_blocks(machine):
         xs, vs = _readable_flight(trace, machine, controller)
         np.testing.assert_allclose(fast.x, xs, rtol=1e-8, atol=1e-8)
         np.testing.assert_allclose(fast.v[:-1], vs[:-1], rtol=1e-8, atol=1e-8)
+
+
+def test_a_flight_is_shaped_within_the_pilots_envelope_as_live(machine):
+    # fly shapes to the limits the live loop's supervisor flies with a person aboard: the
+    # motors' capability within the machine file's [pilot] rates and accelerations. With a
+    # pilot who may take only 2 rad/s^2, the aileron roll's reference stays within it (the
+    # motors alone would allow 9-18 rad/s^2).
+    import dataclasses
+
+    from spheresim.control.shaping import AxisLimits
+    from spheresim.runtime.supervisor import Supervisor
+
+    gentle = dataclasses.replace(machine, pilot=dataclasses.replace(
+        machine.pilot, accel_rad_s2=(2.0, 2.0, 2.0), rate_rad_s=(1.0, 1.0, 1.0)))
+    cap = AxisLimits.from_machine(gentle)
+    assert np.all(cap.accel_rad_s2 > 9.0) and np.all(cap.rate_rad_s > 1.4)
+    live = Supervisor(gentle, period_s=1e-3).shaping_limits
+    flight = AxisLimits.for_flight(gentle)
+    np.testing.assert_array_equal(flight.accel_rad_s2, live.accel_rad_s2)
+    np.testing.assert_array_equal(flight.rate_rad_s, live.rate_rad_s)
+    res = fly(collect(JSBSimSource("aileron-roll")), gentle,
+              cueing="attitude", controller="lqr")
+    qd = np.asarray(res.qd_ref)
+    qdd = np.diff(qd, axis=0) / np.diff(res.t)[:, None]
+    assert np.abs(qd).max() <= 1.0 + 1e-9
+    assert np.abs(qdd).max() <= 2.0 + 1e-6
+    assert np.abs(qd[:, 2]).max() > 0.99  # the roll asks for all of it

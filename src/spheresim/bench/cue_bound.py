@@ -392,7 +392,7 @@ def main(argv: list[str] | None = None) -> int:
     machine = load_machine(args.machine)
     from ..control.shaping import AxisLimits
 
-    limits = AxisLimits.from_machine(machine)
+    limits = AxisLimits.for_flight(machine)
     traces = flights(out, flights_dir=Path(args.flights))
     if args.only:
         keep = set(args.only.split(","))

@@ -76,7 +76,7 @@ def cueing_step_times(trace, machine, mode: str) -> tuple[np.ndarray, np.ndarray
     from ..control.shaping import AxisLimits
     from ..cueing import make_cueing
 
-    cue = make_cueing(mode, limits=AxisLimits.from_machine(machine))
+    cue = make_cueing(mode, limits=AxisLimits.for_flight(machine))
     t = np.asarray(trace.t_s)
     cue.reset(trace.sample(0))
     wall = np.empty(len(t) - 1)

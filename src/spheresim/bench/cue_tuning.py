@@ -70,7 +70,7 @@ def tune(mode: str, grid: dict[str, list[float]], traces: dict[str, Any], machin
 
     base = load_cueing_params()
     table = mode.replace("-", "_")
-    limits = AxisLimits.from_machine(machine)
+    limits = AxisLimits.for_flight(machine)
     keys = list(grid)
     rows = []
     for values in itertools.product(*(grid[k] for k in keys)):

@@ -292,7 +292,7 @@ def tick_section(machine, *, duration_s: float) -> dict:
                  "tick_controller": "computed-torque"}
     for variant in ("blocks", "compiled"):
         # The pipeline's own front half (cueing, IK, shaping) and, compiled, its back half.
-        fe = FrontEnd(AxisLimits.from_machine(machine), cueing="attitude")
+        fe = FrontEnd(AxisLimits.for_flight(machine), cueing="attitude")
         q0 = fe.reset(trace.sample(0)).q_target
         ctl, _ = make_controller("computed-torque", machine, dt_s=h, digital=True)
         plant = FastPlant.from_machine(machine)

@@ -153,6 +153,18 @@ class AxisLimits:
         rate = margin * rate_max
         return cls(rate_rad_s=rate, accel_rad_s2=accel)
 
+    @classmethod
+    def for_flight(cls, machine: Machine, *, margin: float = 0.8) -> AxisLimits:
+        """The limits a flight is shaped to with a person aboard: the motors' capability
+        (:meth:`from_machine` with ``margin``) within the pilot's envelope (``[pilot]`` of the
+        machine file: rate and acceleration per ring). ``fly``, the batch engine's flights,
+        the benchmarks and the live loop (whose supervisor also takes the smaller of its
+        shaping limits and the pilot's) all shape to these, so a flight offline is the flight
+        live."""
+        cap = cls.from_machine(machine, margin=margin)
+        return cls(rate_rad_s=np.minimum(cap.rate_rad_s, machine.pilot.rate_rad_s),
+                   accel_rad_s2=np.minimum(cap.accel_rad_s2, machine.pilot.accel_rad_s2))
+
 
 #: The shaper's constant parameters: the per-axis limits (:class:`AxisLimits`).
 SHAPER = Layout("shaper", [

@@ -736,7 +736,7 @@ def maneuver_front(trace, machine: Machine, *, cueing: str = DEFAULT_CUEING,
     :class:`~spheresim.cueing.CueingParams`, a TOML path or None."""
     from ..control.shaping import AxisLimits
 
-    front = FrontEnd(AxisLimits.from_machine(machine), cueing=cueing, cueing_params=cueing_params)
+    front = FrontEnd(AxisLimits.for_flight(machine), cueing=cueing, cueing_params=cueing_params)
     return front.run(trace, progress=progress)
 
 

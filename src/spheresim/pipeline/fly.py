@@ -105,7 +105,7 @@ def fly(trace: FlightTrace, machine: Machine, *, cueing: str = DEFAULT_CUEING,
         raise InputError(f"control_rate_hz = {control_rate_hz!r}; expected a positive number")
     check_flyable(trace, control_rate_hz=control_rate_hz)
     wall0 = time.perf_counter()
-    front = FrontEnd(AxisLimits.from_machine(machine), cueing=cueing, cueing_params=cueing_params)
+    front = FrontEnd(AxisLimits.for_flight(machine), cueing=cueing, cueing_params=cueing_params)
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task(f"flying {trace.name}", total=len(trace.t_s))
         shaped = front.run(trace, progress=lambda: bar.advance(task))

@@ -87,7 +87,7 @@ class FrontEnd:
     Parameters
     ----------
     limits : AxisLimits
-        Shaping limits (``AxisLimits.from_machine(machine)``).
+        Shaping limits (``AxisLimits.for_flight(machine)``: the motors' within the pilot's).
     cueing : str
         A cueing mode of :data:`spheresim.cueing.CUEING_MODES`.
     cueing_params : path, optional
