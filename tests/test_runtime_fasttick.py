@@ -182,7 +182,7 @@ def test_playback_ring_plays_what_the_deque_played(machine, plan, seed):
         holds.append(seg)
         return seg
 
-    ch.front.hold = lambda dt: (holds[-1][0], *holds[-1][1])  # after ref's hold() made one
+    ch.hold = lambda dt: (holds[-1][0], *holds[-1][1])  # after ref's hold() made one
     t = 0.0
     for dt_seg, n_ticks, speed in plan:
         seg = rng.normal(size=(3, 3))

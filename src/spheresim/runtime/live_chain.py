@@ -1,8 +1,8 @@
-"""The live half of the pipeline: on every sample the gate has accepted, cueing, inverse
-kinematics and reference shaping (the very blocks of the offline ``fly`` pipeline), and a
-playback that turns the shaped reference into one reference per tick.
-
-Every sample first passes the sample gate (:mod:`.gate`).
+"""The loop's side of the live pipeline: the records of the front half (:mod:`.front_half`:
+source, sample gate, cueing, inverse kinematics, in the worker process or in the tick) shaped
+(the very shaper of the offline ``fly`` pipeline) into a playback that turns the shaped
+reference into one reference per tick. One compiled call per tick
+(:func:`~.front_ring.ring_ingest`) takes the new records into the playback.
 
 Rates and playback
 ------------------
@@ -22,29 +22,25 @@ so the reference is continuous in angle and rate whatever the arrival jitter:
 - when the queue runs dry (a late or lost packet), the shaper is stepped towards the *last
   target*, held, over the nominal interval: between packets the last target is held and the
   reference brakes onto it within the shaping limits;
-- a gap longer than ``max_gap_s`` (or a new stream) *resynchronises*: cueing restarts on the new
-  sample, the inverse kinematics takes the solution nearest an anchor (where the reference is),
-  the shaper restarts at rest there, and ``epoch`` increments, so the supervisor soft-starts
-  from where it is to the new reference.
+- a gap longer than ``max_gap_s`` (or a new stream) *resynchronises* (the front half decides):
+  cueing restarts on the new sample, the inverse kinematics takes the solution nearest an
+  anchor (where the reference is: the loop writes it into the ring's control block every
+  tick), the shaper restarts at rest there, and ``epoch`` increments, so the supervisor
+  soft-starts from where it is to the new reference. The supervisor asks for one when it
+  engages (:meth:`LiveChain.resync`, nearest home) and engages once the new epoch is read.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
-from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..control.shaping import AxisLimits
+from ..control.shaping import AxisLimits, ReferenceShaper
 from ..cueing import CUEING_MODES
-from ..pipeline.front import FrontEnd
+from . import front_ring as fr
 from . import rtcore
-from .gate import CheckedSample
-
-if TYPE_CHECKING:
-    from .front_worker import FrontWorker
+from .log import SOURCE_COLUMNS
 
 __all__ = ["CUEING_MODES", "LiveChain"]
 
@@ -54,46 +50,38 @@ _RING = 64
 
 
 class LiveChain:
-    """Cueing -> inverse kinematics -> shaping on accepted samples, played back per tick.
+    """The front half's records shaped and played back per tick (module docstring).
 
     Parameters
     ----------
     limits : AxisLimits
         Shaping limits (``AxisLimits.from_machine(machine)`` in the loop).
-    cueing : str
-        ``"attitude"`` or ``"specific-force"``.
-    cueing_params : path, optional
-        TOML file of cueing parameters.
-    max_gap_s : float
-        A gap between samples (source time or arrival) beyond which the chain resynchronises.
+    ring : FrontRing, optional
+        The records' ring (a fresh in-process one if omitted).
     jitter_margin_s : float
         Playback backlog kept against arrival jitter (s).
 
     Attributes
     ----------
     epoch : int
-        Incremented at every resynchronisation (0: no sample yet).
-    last_sample : CheckedSample or None
-    last_arrival_s : float or None
-        Loop time of the last accepted sample.
+        The epoch of the records played (0: none yet).
     q_target : (3,) array
-        Joint angles (rad) of the cueing target of the last sample (NaN before the first).
-    speed : float
-        Current playback speed.
+        Joint angles (rad) of the cueing target of the last record (NaN before the first).
+    source_fields : (10,) array
+        The log's source columns of the last record (:data:`~.log.SOURCE_COLUMNS`).
     """
 
-    def __init__(self, limits: AxisLimits, *, cueing: str = "attitude",
-                 cueing_params: str | Path | None = None, max_gap_s: float = 0.1,
+    def __init__(self, limits: AxisLimits, *, ring: fr.FrontRing | None = None,
                  jitter_margin_s: float = 0.005, speed_time_constant_s: float = 0.2) -> None:
-        self.cueing_mode = cueing
-        # The pipeline's front half, the very block fly and the batch engine use.
-        self.front = FrontEnd(limits, cueing=cueing, cueing_params=cueing_params)
-        self.max_gap_s = float(max_gap_s)
+        self.ring = ring if ring is not None else fr.FrontRing()
         self.margin_s = float(jitter_margin_s)
         self._speed_tc = float(speed_time_constant_s)
-        self.epoch = 0
-        self.last_sample: CheckedSample | None = None
+        self.shaper = ReferenceShaper(limits)
         self.q_target = np.full(3, np.nan)
+        self.source_fields = np.full(len(SOURCE_COLUMNS), np.nan)
+        self.cursor, self.info = fr.new_cursor()
+        self._local = np.zeros(fr.RECORD_WIDTH)
+        self._local_w = self._local.view(np.uint64)
         # The playback (rtcore.playback_advance): its state, the current segment (start angle,
         # start rate, acceleration) and the queue after it, a ring of preallocated segments
         # (grown, outside the tick's compiled code, if a burst ever fills it).
@@ -104,27 +92,27 @@ class LiveChain:
         self._cur = np.zeros((3, 3))
         self._segs = np.zeros((_RING, 3, 3))
         self._segdt = np.zeros(_RING)
-        self._has_cur = False
         self._ref = np.zeros((3, 3))
-        self._dts: deque = deque(maxlen=15)
-        self._dts_added = 0  # intervals appended so far (the median is kept until the next)
-        self._nominal: tuple | None = None
         self.hold_steps = 0
-        #: A :class:`~spheresim.runtime.front_worker.FrontWorker` running the cueing and IK,
-        #: or None to run them here (tests, the fake clock).
-        self.worker: FrontWorker | None = None
-        #: Hold the requests to the worker until :meth:`send_requests` (the real-time loop sends
-        #: them after the tick's command: the write wakes the worker's process, which cost the
-        #: tick ~40 µs here, measured); False: sent at once.
-        self.defer_requests = False
-        self._outbox: deque = deque()
-        self._worker_failed = False
-        self._pending: deque = deque()
+        self._resync_asked = 0
+
+    @property
+    def epoch(self) -> int:
+        """The epoch of the records played (0: none yet)."""
+        return int(self.info[fr.I_EPOCH])
 
     @property
     def has_target(self) -> bool:
-        """Whether a live reference exists (a sample was accepted since the last resync)."""
-        return self._has_cur
+        """Whether a live reference exists (a record was taken since the first epoch)."""
+        return self._pb[rtcore.PB_HAS] != 0.0
+
+    @property
+    def _has_cur(self) -> bool:
+        return self.has_target
+
+    @_has_cur.setter
+    def _has_cur(self, value: bool) -> None:
+        self._pb[rtcore.PB_HAS] = 1.0 if value else 0.0
 
     @property
     def playback_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
@@ -135,20 +123,18 @@ class LiveChain:
         return self._pb, self._cur, self._segs, self._segdt, self._ref
 
     def age(self, t: float) -> float:
-        """Time since the last accepted sample arrived (s); inf if none."""
-        return math.inf if self.last_arrival_s is None else t - self.last_arrival_s
+        """Time since the last record's sample arrived (s); inf if none."""
+        a = self._pb[rtcore.PB_ARRIVAL]
+        return math.inf if math.isnan(a) else t - float(a)
 
     @property
     def nominal_dt(self) -> float:
-        """The source's typical sample interval (s): the median of the recent ones."""
-        if self._nominal is None or self._nominal[0] != self._dts_added:
-            m = 0.01 if not self._dts else min(0.05, max(1e-3, float(np.median(self._dts))))
-            self._nominal = (self._dts_added, m)  # until the next interval arrives
-        return self._nominal[1]
+        """The source's typical sample interval (s), as the front half last gave it."""
+        return float(self.info[fr.I_NOM])
 
     def backlog(self) -> float:
         """Playback time queued ahead of the current point (s)."""
-        if not self._has_cur:
+        if not self.has_target:
             return 0.0
         pb, K = self._pb, self._segdt.shape[0]
         head, n = int(pb[rtcore.PB_HEAD]), int(pb[rtcore.PB_COUNT])
@@ -166,26 +152,26 @@ class LiveChain:
 
     @property
     def last_arrival_s(self) -> float | None:
-        """Loop time of the last accepted sample (None before the first)."""
+        """Loop time of the last record's sample (None before the first)."""
         a = float(self._pb[rtcore.PB_ARRIVAL])
         return None if math.isnan(a) else a
 
-    @last_arrival_s.setter
-    def last_arrival_s(self, value: float | None) -> None:
-        self._pb[rtcore.PB_ARRIVAL] = math.nan if value is None else value
-
-    def _slot(self) -> int:
-        """The ring slot after the queued segments (the ring grows if a burst filled it)."""
+    def _grow(self) -> None:
+        """Twice the queue's ring, in order from slot 0 (a burst filled it)."""
         pb = self._pb
         K = self._segdt.shape[0]
         n = int(pb[rtcore.PB_COUNT])
-        if n == K:  # full (a burst): twice the ring, in order from slot 0
-            order = [(int(pb[rtcore.PB_HEAD]) + k) % K for k in range(n)]
-            self._segs = np.concatenate([self._segs[order], np.zeros((K, 3, 3))])
-            self._segdt = np.concatenate([self._segdt[order], np.zeros(K)])
-            pb[rtcore.PB_HEAD] = 0.0
-            K *= 2
-        return (int(pb[rtcore.PB_HEAD]) + n) % K
+        order = [(int(pb[rtcore.PB_HEAD]) + k) % K for k in range(n)]
+        self._segs = np.concatenate([self._segs[order], np.zeros((K, 3, 3))])
+        self._segdt = np.concatenate([self._segdt[order], np.zeros(K)])
+        pb[rtcore.PB_HEAD] = 0.0
+
+    def _slot(self) -> int:
+        """The ring slot after the queued segments (the ring grows if a burst filled it)."""
+        if int(self._pb[rtcore.PB_COUNT]) == self._segdt.shape[0]:
+            self._grow()
+        K = self._segdt.shape[0]
+        return (int(self._pb[rtcore.PB_HEAD]) + int(self._pb[rtcore.PB_COUNT])) % K
 
     def _push(self, dt: float, q0, qd0, qdd) -> None:
         """Queue a segment ``(dt, q0, qd0, qdd)`` after the others."""
@@ -196,123 +182,77 @@ class LiveChain:
         self._pb[rtcore.PB_COUNT] += 1.0
 
     # -- input -----------------------------------------------------------------------------------
-    def accept(self, sample: CheckedSample, t: float, anchor_q: np.ndarray, *,
-               new_stream: bool = False) -> bool:
-        """Take an accepted sample arriving at loop time ``t``. Returns whether the chain
-        resynchronised (new epoch) on it, with the inverse kinematics nearest ``anchor_q``."""
-        last, arrival = self.last_sample, self.last_arrival_s
-        self.last_sample, self.last_arrival_s = sample, t
-        if (new_stream or last is None or arrival is None or not self._has_cur
-                or not (0.0 < sample.t_s - last.t_s <= self.max_gap_s)
-                or t - arrival > self.max_gap_s):
-            self.resync(anchor_q)
-            return True
-        dt = sample.t_s - last.t_s
-        self._dts.append(dt)
-        self._dts_added += 1
-        if self.worker is not None:
-            # The costly cueing and IK run in the worker; collect() shapes its answer.
-            if self.defer_requests:
-                self._outbox.append((self.worker.step, (self.epoch, sample, dt)))
-            else:
-                self.worker.step(self.epoch, sample, dt)
-            self._pending.append(dt)
-            return False
-        _, q_t = self.front.target(sample, dt)
-        self._queue_segment(q_t, dt)
+    def ingest(self, anchor: np.ndarray | None = None) -> int:
+        """Take the records published since the last call into the playback (one compiled
+        call; call once per tick, before :meth:`reference`), after writing ``anchor`` (the
+        reference's joint angles, rad; default: the last one) as the front half's anchor.
+        Returns the :func:`~.front_ring.ring_ingest` bits."""
+        ring = self.ring
+        ctl = ring.control
+        if anchor is None:
+            anchor = ctl[fr.C_ANCHOR:fr.C_ANCHOR + 3].copy()
+        while True:
+            flags = fr.ring_ingest(ring.rows, ring.words, self.cursor, self.info, self._pb,
+                                   self._cur, self._segs, self._segdt, self.shaper.row,
+                                   self.shaper.state, self.shaper.tolerance_rad,
+                                   self.shaper.capability_exceeded, self.margin_s,
+                                   self._speed_tc, self.source_fields, self.q_target,
+                                   self._local, self._local_w, ctl, anchor)
+            if not flags & fr.F_FULL:
+                return flags
+            self._grow()  # (rare: a burst; outside the compiled call) and take the rest
+
+    def publish_anchor(self, q: np.ndarray) -> None:
+        """Write the reference's joint angles (rad) as the anchor of the front half's own
+        resynchronisations (every tick; a torn read only mixes two ticks' angles)."""
+        self.ring.control[fr.C_ANCHOR:fr.C_ANCHOR + 3] = q
+
+    def resync(self, anchor_q: np.ndarray) -> bool:
+        """Ask the front half for a new epoch on its last sample, nearest ``anchor_q`` (rad).
+        Returns False: the new epoch arrives with a later :meth:`ingest` (:attr:`epoch`
+        changes)."""
+        ctl = self.ring.control
+        ctl[fr.C_REQ_ANCHOR:fr.C_REQ_ANCHOR + 3] = np.asarray(anchor_q, dtype=float)
+        ctl[fr.C_REQ] = ctl[fr.C_REQ] + 1.0  # after the anchor: the request is whole once seen
         return False
 
+    def release_sender_lock(self) -> None:
+        """Ask the front half to release the source's sender lock (the operator's reset)."""
+        self.ring.control[fr.C_RELOCK] += 1.0
+
     @property
-    def requests_waiting(self) -> bool:
-        """Requests to the worker held for :meth:`send_requests`."""
-        return bool(self._outbox)
-
-    def send_requests(self) -> None:
-        """Send the requests held for the worker (``defer_requests``), in order."""
-        out = self._outbox
-        while out:
-            send, args = out.popleft()
-            send(*args)
-
-    def collect(self) -> int:
-        """Shape and queue the joint targets the worker has answered since the last call (call
-        once per tick, before :meth:`reference`; without a worker there is nothing to do).
-        Returns how many arrived. Raises RuntimeError when the worker is gone or failed."""
-        if self.worker is None or self._worker_failed:
-            return 0
-        n = 0
-        error = None
-        for epoch, q_t in self.worker.replies():
-            if epoch != self.epoch:
-                continue  # asked before a resynchronisation
-            dt = self._pending.popleft() if self._pending else self.nominal_dt
-            if isinstance(q_t, str):  # that sample is lost (the worker goes on)
-                error = f"front-end worker: {q_t}"
-                continue
-            self._queue_segment(q_t, dt)
-            n += 1
-        if error is not None:
-            raise RuntimeError(error)
-        if not self.worker.alive:
-            self._worker_failed = True  # said once; no more targets: the watchdog parks
-            raise RuntimeError("the front-end worker process is gone")
-        return n
-
-    def _queue_segment(self, q_t: np.ndarray, dt: float) -> None:
-        backlog = self.backlog()
-        k = self._slot()
-        self.front.shape_into(q_t, dt, self._segs[k])
-        self._segdt[k] = float(dt)
-        self._pb[rtcore.PB_COUNT] += 1.0
-        self.q_target = q_t
-        self.speed = min(1.1, max(0.9, 1.0 + (backlog - self.margin_s) / self._speed_tc))
-
-    def resync(self, anchor_q: np.ndarray) -> None:
-        """Restart the chain on the last sample, nearest ``anchor_q`` (rad), at rest."""
-        if self.last_sample is None:
-            raise RuntimeError("LiveChain.resync before any sample")
-        anchor = np.asarray(anchor_q, dtype=float)
-        q_t = self.front.reset(self.last_sample, q_anchor=anchor).q_target
-        self.q_target = q_t
-        self._pb[rtcore.PB_COUNT] = 0.0
-        self._pb[rtcore.PB_HEAD] = 0.0
-        self._pending.clear()
-        if self.worker is not None:  # the same reset there, tagged with the new epoch
-            if self.defer_requests:
-                self._outbox.append((self.worker.reset, (self.epoch + 1, self.last_sample,
-                                                         anchor)))
-            else:
-                self.worker.reset(self.epoch + 1, self.last_sample, anchor)
-        # Pre-roll: hold still for one sample interval plus the margin, so the next sample's
-        # segment is queued before the playback needs it.
-        pb = self._pb
-        pb[rtcore.PB_CURDT] = float(self.nominal_dt + self.margin_s)
-        self._cur[0] = q_t
-        self._cur[1:] = 0.0
-        pb[rtcore.PB_TAU] = 0.0
-        pb[rtcore.PB_SPEED] = 1.0
-        pb[rtcore.PB_HAS] = 1.0
-        self._has_cur = True
-        self.epoch += 1
+    def counts(self) -> dict:
+        """The reader's counts: records taken, stale (wrong epoch), bad (torn), overruns."""
+        c = self.cursor
+        return {"taken": int(c[fr.U_TAKEN]), "stale": int(c[fr.U_STALE]),
+                "bad": int(c[fr.U_BAD]), "overruns": int(c[fr.U_OVERRUN])}
 
     # -- output ----------------------------------------------------------------------------------
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Advance the playback to loop time ``t`` and return ``(q, qd, qdd)`` (call once per
-        tick, after :meth:`accept`)."""
+        tick, after :meth:`ingest`)."""
         ref = self.reference_into(t)
         return ref[0].copy(), ref[1].copy(), ref[2].copy()
 
     def reference_into(self, t: float) -> np.ndarray:
         """:meth:`reference` into the chain's own (3, 3) buffer (rows angle, rate,
         acceleration), valid until the next call: for the tick."""
-        if not self._has_cur:
+        if not self.has_target:
             raise RuntimeError("LiveChain.reference before any sample")
         while rtcore.playback_advance(self._pb, self._cur, self._segs, self._segdt, t,
                                       self._ref):
             # starved: hold the last target, braking onto it within the shaping limits
-            self._push(*self.front.hold(self.nominal_dt))
+            self._push(*self.hold(self.nominal_dt))
             self.hold_steps += 1
         return self._ref
+
+    def hold(self, dt_s: float) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        """A segment of ``dt_s`` (s) towards the last target, held (no new sample: the
+        reference brakes onto it within the shaping limits). Returns ``(dt, q0, qd0, qdd)``."""
+        sh = self.shaper
+        q0, qd0 = sh.q, sh.qd
+        sh.step(self.q_target, dt_s)
+        return dt_s, q0, qd0, sh.qdd
 
     def restart_playback_clock(self, t: float) -> None:
         """Make the next :meth:`reference` call advance from ``t`` (after a pause)."""

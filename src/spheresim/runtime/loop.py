@@ -4,11 +4,12 @@ supervisor -> controller -> limits -> drive, one tick per period (1 kHz by defau
 Each tick, in this order:
 
 1. the drive: ``tick(t)`` then ``read()`` (angles, rates, currents);
-2. operator commands waiting on the UDP command port; the sample the gate passed on the
-   previous tick goes to cueing, inverse kinematics and shaping (:class:`~.live_chain.LiveChain`;
-   the first two in the front-end worker with a real clock); the source: ``poll(t)``, and a
-   sample goes through the :class:`~.gate.SampleGate`; between samples the last target
-   is held; the chain's playback gives this tick's live reference;
+2. operator commands waiting on the UDP command port; the front half's new records, shaped
+   into the playback by one compiled call (:meth:`~.live_chain.LiveChain.ingest`): the source's
+   poll, the :class:`~.gate.SampleGate`, the cueing and the inverse kinematics
+   (:class:`~.front_half.FrontHalf`) run in the front-end worker's process with a real clock
+   (:mod:`~.front_worker`), in this tick just before with the fake clock; between samples the
+   last target is held; the chain's playback gives this tick's live reference;
 3. the supervisor picks the reference (homing, hold-home, soft start, live, hold, parking),
    passes it through the reference guard, and runs its checks;
 4. the controller (:func:`~spheresim.control.factory.make_controller`, designed for the
@@ -16,11 +17,12 @@ Each tick, in this order:
    drive gets them (or its brake when the supervisor is not driving, e.g. in e-stop) — steps
    3-4 in the supervisor's steady states as one compiled call (:func:`~.rtcore.tick_core`);
    ``tick_us`` ends here;
-5. the intake (``intake_us``): the requests to the front-end worker;
+5. the intake (``intake_us``): every 10 ticks, the front-end worker's events and statistics
+   (a pipe, outside ``tick_us``) and whether it is alive;
 6. the log row is written into the log's preallocated ring (:func:`~.rtcore.write_row`) and
    sent with the events every 10 ms.
 
-The numeric laws of steps 2-6 (the sample gate's checks, the playback, the measured checks, the
+The numeric laws of steps 2-6 (the records' intake, the playback, the measured checks, the
 reference guard, the command limiter, the log row) are compiled (:mod:`~.rtcore`). With a real
 clock the run freezes and disables the garbage collector, pins the loop and its helpers to
 cores and takes SCHED_FIFO where permitted with sleeping pacing (:mod:`~.rtenv`), and can
@@ -62,9 +64,10 @@ from ._blas import blas_single_thread
 from .clock import FakeClock, MonotonicClock, measure_floor
 from .commands import CommandPort, KeyboardCommands, check_token, new_token
 from .drives import Drive, DriveFeedback, SimDrive
-from .gate import SampleGate
+from . import front_ring as fr
+from .front_half import FrontHalf
 from .live_chain import CUEING_MODES, LiveChain
-from .log import COLUMNS, ROW_GROUPS, ROW_WIDTH, SOURCE_COLUMNS, RunLog, SourceFields, decode_rows
+from .log import COLUMNS, ROW_GROUPS, ROW_WIDTH, RunLog, decode_rows
 from .paths import HomePath, SoftStart
 from .rtenv import RealTimeEnvironment, sleeping_pacing
 from .states import MODES, STATES
@@ -77,7 +80,7 @@ __all__ = ["RealTimeLoop", "RunReport"]
 
 _HIST_BINS = 50_000  # 1 µs bins of the tick compute time; the last bin holds the rest
 _MAX_EXCEPTION_EVENTS = 20
-_SOURCE_EVENTS_PER_S = 100  # source events (rejections) logged per second at most
+_PUMP_EVERY = 10  # ticks between two reads of the front-end worker's events (outside tick_us)
 _STATE_CODE = {name: float(k) for k, name in enumerate(STATES)}
 _MODE_CODE = {name: float(k) for k, name in enumerate(MODES)}
 #: Runs at least this long measure the floor (an empty paced loop) before and after by default.
@@ -216,9 +219,13 @@ class RealTimeLoop:
         live, hold) with one compiled call a tick (:func:`~.rtcore.tick_core`; default), the
         Python step wherever anything else happens; False: the Python step on every tick.
     front_worker : bool or None
-        Run the cueing and inverse kinematics in a worker process one sample ahead
-        (:mod:`~spheresim.runtime.front_worker`), so no tick carries them. None (default): with
-        a real clock yes, with the fake clock no (tests step the chain in the loop's process).
+        Run the front half (the source's poll, the sample gate, the cueing and the inverse
+        kinematics) in a worker process (:mod:`~spheresim.runtime.front_worker`), so no tick
+        carries any of it; the source must then be movable (a
+        :class:`~.paced.PacedTraceSource` not yet polled, or a
+        :class:`~.front_worker.SourceFactory`), else the front half runs in the ticks (the
+        report's ``front_half`` says where it ran). None (default): with a real clock yes,
+        with the fake clock no (tests step the front half in the loop's process).
     """
 
     def __init__(self, source: Any, machine: Machine | str, *, drive: Drive | None = None,
@@ -233,7 +240,9 @@ class RealTimeLoop:
                  front_worker: bool | None = None, affinity: str = "auto",
                  sched: str = "auto", floor_s: float | None = None,
                  fast_tick: bool = True) -> None:
-        if not hasattr(source, "poll"):
+        from .front_worker import SourceFactory
+
+        if not hasattr(source, "poll") and not isinstance(source, SourceFactory):
             raise InputError(f"source: expected a live source with poll(now_s), got "
                              f"{type(source).__name__}")
         self.source = source
@@ -290,9 +299,12 @@ class RealTimeLoop:
         self._front_worker = front_worker
         self._worker: FrontWorker | None = None
         self.supervisor = Supervisor(self.machine, period_s=self.h, config=self.config)
-        self.chain = LiveChain(self.supervisor.shaping_limits, cueing=cueing,
-                               cueing_params=cueing_params, max_gap_s=self.config.watchdog_s)
-        self.gate = SampleGate(need_specific_force=(cueing == "specific-force"))
+        self.chain = LiveChain(self.supervisor.shaping_limits)
+        #: The front half when it runs in this process (stepped in the tick), else None.
+        self.front_half: FrontHalf | None = None
+        self._front_stats: dict = {}
+        self._pump_k = 0
+        self._worker_reported = False
         self.ctl, _ = make_controller(controller, self.machine, dt_s=self.h, digital=True)
         if compiled_controller:
             self.ctl = CompiledController(self.ctl)
@@ -300,31 +312,19 @@ class RealTimeLoop:
         # a Python block may keep it (a previous reference for a derivative): give it copies.
         self._copy_ref = not compiled_controller
         self._rows: list[np.ndarray] = []
-        self._source_fields = SourceFields()
         self._quit = False
         self.port: CommandPort | None = None
         self.log: RunLog | None = None
         self._exceptions: dict[str, int] = {}
-        self._polled = 0
-        self._seen_event: Any = None
         self._fatal: str | None = None
         self.report: RunReport | None = None
         self._v_last = np.zeros(3)
-        self._pending: tuple | None = None
         self._zeros = np.zeros(3)
         self._zeros.setflags(write=False)
         # The tick's log row, written in place by the compiled rtcore.write_row.
         self._rowbuf = np.full((1, ROW_WIDTH), np.nan)
-        self._src = np.full(len(SOURCE_COLUMNS), np.nan)  # the last sample's source columns
-        self._src_of: Any = None
         self._nan3 = np.full(3, np.nan)
         self._nan3.setflags(write=False)
-        self._chain_errors = 0
-        self._relock = False
-        self._src_ev_window = -math.inf
-        self._src_ev_left = _SOURCE_EVENTS_PER_S
-        self._src_ev_suppressed = 0
-        self._src_ev_suppressed_window = 0
         self._out_last: SupervisorOutput | None = None
         self._fb_last: DriveFeedback | None = None
         self._started = False
@@ -358,8 +358,8 @@ class RealTimeLoop:
             sup.estop(reason)
         elif command in ("reset", "park", "start"):
             sup.request(command, reason)
-            if command == "reset":
-                self._relock = True  # the operator's reset also frees the source's sender lock
+            if command == "reset":  # the operator's reset also frees the source's sender lock
+                self.chain.release_sender_lock()
         elif command == "quit":
             sup.request("park", f"quit ({reason})")
             self._quit = True
@@ -404,46 +404,14 @@ class RealTimeLoop:
         except Exception:
             pass
 
-    def _drain_source_events(self, t: float) -> None:
-        evs = getattr(self.source, "events", None)
-        if not evs:
-            return
-        try:
-            if evs[-1] is self._seen_event:  # nothing new (most ticks): no snapshot
-                return
-            snapshot = list(evs)
-        except Exception:
-            return
-        new = []
-        for e in reversed(snapshot):
-            if e is self._seen_event:
-                break
-            new.append(e)
-        if snapshot:
-            self._seen_event = snapshot[-1]
-        # At most _SOURCE_EVENTS_PER_S logged a second (loop time): a flood of rejections would
-        # otherwise have the log's sender thread serialise thousands of events a second in this
-        # process. Every rejection is counted in the source's statistics all the same.
-        if t - self._src_ev_window >= 1.0:
-            if self._src_ev_suppressed_window:
-                self._event(t, "source_events_suppressed", count=self._src_ev_suppressed_window,
-                            since=round(self._src_ev_window, 6))
-            self._src_ev_window, self._src_ev_left = t, _SOURCE_EVENTS_PER_S
-            self._src_ev_suppressed_window = 0
-        for e in reversed(new):
-            if self._src_ev_left <= 0:
-                self._src_ev_suppressed += 1
-                self._src_ev_suppressed_window += 1
-                continue
-            self._src_ev_left -= 1
-            try:
-                ts, reason, detail = e
-            except (TypeError, ValueError):
-                ts, reason, detail = t, "event", repr(e)
-            self._event(t, "rejected" if reason not in ("resync", "transport_error",
-                                                        "sender_lock_released") else
-                        "source_event", origin="source", source_t=ts, reason=str(reason),
-                        detail=str(detail)[:200])
+    def _front_events(self, t: float, events) -> None:
+        """The front half's events into the event log (a failing block latches its fault)."""
+        for te, kind, kw in events:
+            if kind == "block_error":
+                block = kw.get("block", "live chain")
+                self._block_error(t, block, RuntimeError(kw.get("error", "")))
+            else:
+                self._event(t, kind, **kw)
 
     # -- the tick --------------------------------------------------------------------------------
     def _tick(self, t: float) -> None:
@@ -573,64 +541,43 @@ class RealTimeLoop:
                         self._event(t, "udp_command", command=word, sender=sender)
             except Exception as exc:
                 self._block_error(t, "command port", exc)
-        # A sample's work is split over two ticks: the gate on the tick it arrives, cueing,
-        # inverse kinematics and shaping on the next (with its arrival time, so the watchdog and
-        # the playback see no difference but one tick of latency, well inside the playback's
-        # jitter margin). Both on one tick made it 2-3 periods long on a slow machine.
-        pending, self._pending = self._pending, None
-        if pending is not None:
-            checked, t_arrival, new_stream = pending
-            try:
-                if chain.accept(checked, t_arrival, sup.guard.q, new_stream=new_stream):
-                    self._event(t, "live_resync", epoch=chain.epoch)
-            except Exception as exc:
-                self._chain_errors += 1  # the sample is lost: counted with its reason
-                self._block_error(t, "live chain", exc)
-        if self._relock:
-            self._relock = False
-            unlock = getattr(self.source, "reset_sender_lock", None)
-            if callable(unlock):
-                try:
-                    unlock()
-                    self._event(t, "source_event", origin="operator",
-                                reason="sender_lock_released", detail="reset")
-                except Exception as exc:
-                    self._block_error(t, "source", exc)
-
-        try:
-            raw = self.source.poll(t)
-        except Exception as exc:
-            raw = None
-            self._block_error(t, "source", exc)
-        if raw is not None:
-            self._polled += 1
-            try:
-                checked, reason, detail, new_stream = self.gate.check(raw)
-            except Exception as exc:  # the gate rejects, it should never raise: still
-                checked, reason, detail, new_stream = None, "gate_error", repr(exc)[:200], False
-                self.gate.rejected["gate_error"] = self.gate.rejected.get("gate_error", 0) + 1
-            if checked is None:
-                self._event(t, "rejected", origin="gate", reason=reason, detail=detail[:200])
-            else:
-                if new_stream and detail:
-                    self._event(t, "source_event", origin="gate", reason="resync", detail=detail)
-                self._pending = (checked, t, new_stream)
-        self._drain_source_events(t)
-        try:  # the worker's joint targets, shaped here (cheap) so the playback stays continuous
-            chain.collect()
+        # The front half: here only when it runs in this process (else in its worker, which
+        # wrote its records into the ring meanwhile).
+        half = self.front_half
+        if half is not None:
+            half.step(t)
+            if half.events:
+                self._front_events(t, half.pop_events())
+        try:  # the records, shaped into the playback (one compiled call)
+            if chain.ingest(self._guard_arrays[1][0]) & fr.F_RESYNC:
+                self._event(t, "live_resync", epoch=chain.epoch)
         except Exception as exc:
             self._block_error(t, "live chain", exc)
 
     def _intake(self, t: float) -> None:
-        """After the tick's command (within the period, outside ``tick_us``): the requests to
-        the front-end worker (their write wakes the worker's process: ~40 µs of the tick
-        here, measured; sent tens of µs later than inside the tick)."""
-        chain = self.chain
-        if chain.requests_waiting:
-            try:
-                chain.send_requests()
-            except Exception as exc:
-                self._block_error(t, "live chain", exc)
+        """After the tick's command (within the period, outside ``tick_us``), every
+        ``_PUMP_EVERY`` ticks: the front-end worker's events and statistics, and whether it
+        is still there (a dead one is reported once; no more records: the watchdog parks)."""
+        w = self._worker
+        if w is None:
+            return
+        self._pump_k += 1
+        if self._pump_k < _PUMP_EVERY:
+            return
+        self._pump_k = 0
+        try:
+            events = w.pump()
+            if w.stats:
+                self._front_stats = w.stats
+            if events:
+                self._front_events(t, events)
+        except Exception as exc:
+            self._block_error(t, "front-end worker", exc)
+        if not w.alive and not self._worker_reported:
+            self._worker_reported = True
+            why = f": {w.failure}" if w.failure else ""
+            self._block_error(t, "live chain", RuntimeError(
+                f"the front-end worker process is gone{why}"))
 
     def _control(self, t: float, fb) -> None:
         """The Python tick from the playback on: the supervisor's step, the controller, the
@@ -719,10 +666,6 @@ class RealTimeLoop:
         """This tick's log row ((ROW_WIDTH,) float64 in the loop's own buffer, valid until the
         next tick; :data:`~.log.COLUMNS`, the strings as codes)."""
         sup, chain = self.supervisor, self.chain
-        s = chain.last_sample
-        if s is not self._src_of:  # a new sample (100 Hz): the log's source columns (log.py)
-            self._src_of = s
-            self._src[:] = self._source_fields(s)
         out = self._out_last
         if out is not None:
             q, qd, qdd, mode = out.q, out.qd, out.qdd, out.mode
@@ -731,7 +674,7 @@ class RealTimeLoop:
             mode = "off"
         fb = self._fb_last
         rtcore.write_row(self._rowbuf, 0, ROW_GROUPS, t, _STATE_CODE[sup.state],
-                         _MODE_CODE[mode], self._src, chain.q_target, q, qd, qdd,
+                         _MODE_CODE[mode], chain.source_fields, chain.q_target, q, qd, qdd,
                          sup.feedback_buffer, self._v_last, tick_us,
                          1.0 if (fb is not None and fb.ok) else 0.0,
                          0.0 if sup.fault_latched is None else 1.0)
@@ -783,7 +726,16 @@ class RealTimeLoop:
         """Run the per-tick code paths once before the clock starts (compilation, caches)."""
         # The front half's compiled laws (IK, shaping) too: with a cold numba cache their first
         # call compiles for seconds, which must not happen inside a tick.
-        self.chain.front.warm_up()
+        from ..pipeline.front import FrontEnd
+
+        FrontEnd.warm_up()
+        ch = self.chain
+        warm = LiveChain(self.supervisor.shaping_limits)
+        warm.ingest(np.zeros(3))
+        warm.ring.write(fr.K_RESYNC, 1, 0.0, 0.0, 0.01, np.zeros(3), ch.source_fields)
+        warm.ring.write(fr.K_SAMPLE, 1, 0.01, 0.01, 0.01, np.full(3, 1e-3), ch.source_fields)
+        warm.ingest(np.zeros(3))
+        warm.reference_into(0.05)  # (starved: a hold segment)
         x = np.zeros(9)
         ref = Reference(q=np.zeros(3))
         for _ in range(3):
@@ -810,12 +762,12 @@ class RealTimeLoop:
         # The front half's reset (a resynchronisation runs it in the tick): its first call
         # took ~10 ms here (first calls of its laws); on a level, resting sample, then undone
         # by the run's own first reset.
-        from .gate import CheckedSample
+        if self.front_half is not None:
+            from .gate import CheckedSample
 
-        level = CheckedSample(0.0, np.eye(3), np.zeros(3), np.zeros(3),
-                              np.array([0.0, 0.0, -9.80665]))
-        self.chain.front.reset(level, q_anchor=np.zeros(3))
-        self.chain.front.hold(self.h)
+            level = CheckedSample(0.0, np.eye(3), np.zeros(3), np.zeros(3),
+                                  np.array([0.0, 0.0, -9.80665]))
+            self.front_half.front.reset(level, q_anchor=np.zeros(3))
         # The paths' planners and compiled evaluations (a moving start: both phases, both
         # blends), whose first calls would otherwise load or compile inside a tick.
         q1, v1 = np.full(3, 0.1), np.full(3, 0.05)
@@ -854,24 +806,32 @@ class RealTimeLoop:
         if self._started:
             raise RuntimeError("RealTimeLoop.run() runs once; build a new loop for a new run")
         self._started = True
+        use_worker = self._front_worker
+        if use_worker is None:
+            use_worker = not isinstance(self.clock, FakeClock)
+        if use_worker and self._movable(self.source):
+            from .front_worker import FrontWorker
+
+            worker = FrontWorker(self.source, self.supervisor.shaping_limits,
+                                 cueing=self.cueing, cueing_params=self.cueing_params,
+                                 max_gap_s=self.config.watchdog_s)
+            self._worker = worker
+            worker.start()  # (a source that cannot open: its error, before anything moves)
+            assert worker.ring is not None
+            self.chain.ring = worker.ring
+        else:
+            from .front_worker import SourceFactory
+
+            if isinstance(self.source, SourceFactory):
+                self.source = self.source()
+            self.front_half = FrontHalf(self.source, self.supervisor.shaping_limits,
+                                        cueing=self.cueing, cueing_params=self.cueing_params,
+                                        ring=self.chain.ring, max_gap_s=self.config.watchdog_s)
         self._warm_up()
         if self.log_path is not None:
             self.log = RunLog(self.log_path, sender="caller")  # pumped after each tick
         kb = None
         try:
-            use_worker = self._front_worker
-            if use_worker is None:
-                use_worker = not isinstance(self.clock, FakeClock)
-            if use_worker:
-                from .front_worker import FrontWorker
-
-                ch = self.chain
-                worker = FrontWorker(self.supervisor.shaping_limits, cueing=self.cueing,
-                                     cueing_params=self.cueing_params)
-                self._worker = worker
-                worker.start()
-                ch.worker = worker
-                ch.defer_requests = True  # sent after each tick's command (_run)
             if self.command_port_number is not None:
                 self.port = CommandPort(self.command_port_number, self.command,
                                         token=self.command_token)
@@ -903,12 +863,18 @@ class RealTimeLoop:
                 self.drive.close()
             if self.log is not None:
                 self.log.close()
-            close = getattr(self.source, "close", None)
-            if callable(close):
-                try:
-                    close()
-                except Exception:
-                    pass
+            if self.front_half is not None:
+                self.front_half.close()
+
+    @staticmethod
+    def _movable(source) -> bool:
+        """Whether ``source`` can be handed to the worker's process (opened there, or a
+        recording not yet started)."""
+        from .front_worker import SourceFactory
+        from .paced import PacedTraceSource
+
+        return isinstance(source, SourceFactory) or (
+            type(source) is PacedTraceSource and source._start is None)  # noqa: SLF001
 
     def _run(self, duration_s: float | None, max_end_s: float, kb) -> RunReport:
         sup, clock = self.supervisor, self.clock
@@ -936,6 +902,9 @@ class RealTimeLoop:
                 floor["before"] = self._floor(env)
             wall0 = time.perf_counter()  # after gc.collect(), which takes long in a big process
             clock.start()
+            if self._worker is not None:  # the worker's source plays on the loop's clock
+                self._worker.start_clock(clock.t0_ns * 1e-9 if getattr(clock, "t0_ns", None)
+                                         is not None else time.perf_counter())
             sup.start("run start")
             self._event(0.0, "run_start", clock_t0_ns=clock.t0_ns, rate_hz=self.rate_hz,
                         machine=self.machine_spec, controller=self.controller_name,
@@ -1022,21 +991,20 @@ class RealTimeLoop:
                 env.__exit__(None, None, None)
         p50, p99 = _percentiles(hist, ticks)
         i50, i99 = _percentiles(intake_hist, ticks)
-        src_stats = getattr(self.source, "stats", None)
-        rejected: dict[str, int] = {}
-        received = self._polled
-        if src_stats is not None:
+        if self._worker is not None:  # its final counts (it stops polling here)
             try:
-                received = int(src_stats.received)
-                rejected.update({str(k): int(v) for k, v in dict(src_stats.rejected).items()})
-            except Exception:
-                pass
-        for k, v in self.gate.rejected.items():
-            rejected[f"gate:{k}"] = v
-        if self._chain_errors:
-            rejected["chain:error"] = self._chain_errors
-        kernel_drops = getattr(src_stats, "kernel_drops", None) if src_stats is not None \
-            else None
+                self._front_events(t, self._worker.stop())
+            except Exception as exc:
+                self._event(t, "exception", block="front-end worker", error=repr(exc)[:300])
+            if self._worker.stats:
+                self._front_stats = self._worker.stats
+        elif self.front_half is not None:
+            self._front_stats = self.front_half.stats()
+        fs = self._front_stats
+        rejected = dict(fs.get("rejected", {}))
+        received = int(fs.get("received", 0))
+        accepted = int(fs.get("accepted", 0))
+        kernel_drops = fs.get("kernel_drops")
         details = {
             "duration_s": round(t, 6),
             "wall_time_s": round(run_wall_s, 3),
@@ -1053,8 +1021,10 @@ class RealTimeLoop:
             "exceptions": dict(self._exceptions),
             "limits_bound": dict(sup.command_limiter.counts),
             "live": {"epochs": self.chain.epoch, "hold_steps": self.chain.hold_steps,
-                     "gate_resyncs": self.gate.resyncs},
-            "source_events_not_logged": self._src_ev_suppressed,
+                     "gate_resyncs": int(fs.get("gate_resyncs", 0)),
+                     "records": self.chain.counts},
+            "front_half": "worker" if self._worker is not None else "loop",
+            "source_events_not_logged": int(fs.get("events_not_logged", 0)),
             "drive": self.drive.stats,
             "intake_us": {"p50": i50, "p99": i99, "max": round(intake_max, 1)},
             "steady_ticks": {"total": self.fast_ticks,
@@ -1078,7 +1048,7 @@ class RealTimeLoop:
         self.report = RunReport(
             ticks=ticks, missed_deadlines=int(clock.missed),
             tick_us={"p50": p50, "p99": p99, "max": round(tick_max, 1)},
-            packets={"received": received, "accepted": self.gate.accepted - self._chain_errors,
+            packets={"received": received, "accepted": accepted,
                      "rejected": rejected, "kernel_drops": kernel_drops},
             transitions=[list(x) for x in sup.transitions], final_state=sup.state,
             details=details)

@@ -316,6 +316,8 @@ class Supervisor:
         self._path: HomePath | None = None
         self._soft: SoftStart | None = None
         self._epoch = -1
+        #: The chain's epoch when the engaging resynchronisation was asked for (None: not asked).
+        self._engage_asked: int | None = None
         self._holding = False
         self._fb_q: np.ndarray | None = None  # None until the first good feedback
         self._fb_qd = self._x[3:6]
@@ -410,6 +412,7 @@ class Supervisor:
         # No steady tick until a step has set the program for the new state (a transition
         # outside the step, e.g. a fault from the loop, leaves the next tick to the step).
         self.program[rtcore.PR_KIND] = rtcore.K_NONE
+        self._engage_asked = None
         self.transitions.append([round(t, 6), frm, to, reason])
         self._event("transition", frm=frm, to=to, reason=reason)
         self.state = to
@@ -735,8 +738,22 @@ class Supervisor:
             mode = "hold-home"
             if st == "ready":
                 age = chain.age(t) if chain is not None else math.inf
+                engage = False
                 if chain is not None and chain.has_target and age <= c.watchdog_s:
-                    chain.resync(self.home)
+                    # A new epoch nearest home first: done at once by a chain that can
+                    # (returns anything but False), else asked of the front half and read
+                    # with a later tick's records (the front-end worker: a few ms; the state
+                    # stays ready, holding home, meanwhile).
+                    if self._engage_asked is None:
+                        epoch0 = chain.epoch
+                        if chain.resync(self.home) is False:
+                            self._engage_asked = epoch0
+                        else:
+                            engage = True
+                    elif chain.epoch != self._engage_asked:
+                        engage = True
+                if engage:
+                    self._engage_asked = None
                     self._epoch = chain.epoch
                     self.transition("engaged", t, "live reference")
                     live = chain.reference(t)
