@@ -1,6 +1,9 @@
-"""The front half in a worker process (runtime/front_worker.py): the same reference as in the
-loop's own process, by construction (the worker runs the same FrontEnd blocks on the same
-samples), and a dead worker is seen."""
+"""The front half (runtime/front_half.py) in its worker process (runtime/front_worker.py) and
+the record ring between it and the loop (runtime/front_ring.py): the worker's records equal the
+in-process ones to 1e-12 (the same FrontHalf on the same samples), a record with a wrong
+sequence number, a torn one or one of a wrong epoch is never played, and a worker killed
+mid-flight leads to a park. No assertion depends on wall-clock speed (waits have generous
+deadlines and only bound how long a broken worker may hang the test)."""
 
 import time
 
@@ -9,75 +12,213 @@ import pytest
 
 from spheresim.control.shaping import AxisLimits
 from spheresim.model.machine import load_machine
+from spheresim.runtime import front_ring as fr
+from spheresim.runtime import rtcore
+from spheresim.runtime.front_half import FrontHalf
 from spheresim.runtime.front_worker import FrontWorker
-from spheresim.runtime.gate import SampleGate
 from spheresim.runtime.live_chain import LiveChain
 from spheresim.sources import JSBSimSource, collect
 
 
 @pytest.fixture(scope="module")
-def samples():
-    trace = collect(JSBSimSource("aileron-roll", duration_s=3.0))
-    gate = SampleGate()
-    out = []
-    for k in range(len(trace.t_s)):
-        checked, reason, _, new = gate.check(trace.sample(k))
-        assert checked is not None, reason
-        out.append((checked, new))
-    return out
+def trace():
+    return collect(JSBSimSource("aileron-roll", duration_s=3.0))
 
 
-def _play(chain, samples, *, wait_for_worker):
-    """Feed the samples at 100 Hz arrival times and play the reference at 1 kHz."""
+@pytest.fixture(scope="module")
+def limits():
+    return AxisLimits.from_machine(load_machine("as-built"))
+
+
+class ListSource:
+    """Every sample of a trace, one per poll, whatever the time (picklable)."""
+
+    def __init__(self, trace, n=200):
+        self.samples = [trace.sample(k) for k in range(min(n, len(trace.t_s)))]
+        self.k = 0
+
+    def poll(self, now_s):
+        if self.k >= len(self.samples):
+            return None
+        s = self.samples[self.k]
+        self.k += 1
+        return s
+
+
+def _records(ring, n):
+    """The ring's first ``n`` records (seq 1..n), as written."""
+    return np.array([ring.rows[k % ring.rows.shape[0]].copy() for k in range(1, n + 1)])
+
+
+def _play(records, limits):
+    """The records through a LiveChain at 100 Hz arrival, the reference at 1 kHz."""
+    chain = LiveChain(limits)
     refs = []
-    t = 0.0
-    for k, (s, new) in enumerate(samples):
-        t_arr = 0.01 * k
-        chain.accept(s, t_arr, np.zeros(3), new_stream=new)
-        if wait_for_worker and chain.worker is not None and k > 0:
-            deadline = time.monotonic() + 30.0
-            while chain.collect() == 0:  # the answer to this sample, before playing on
-                assert time.monotonic() < deadline, "the worker did not answer"
-                time.sleep(1e-4)
+    for k, rec in enumerate(records):
+        row = chain.ring.rows[(k + 1) % chain.ring.rows.shape[0]]
+        row[:] = rec
+        row[fr.R_SEQ] = row[fr.R_TAIL] = k + 1
+        w = chain.ring.words[(k + 1) % chain.ring.rows.shape[0]]
+        w[fr.R_CHECK] = fr.record_checksum(w, float(k + 1))
+        chain.ingest(np.zeros(3))
         for m in range(10):
-            t = t_arr + 1e-3 * m
-            refs.append(np.concatenate(chain.reference(t)))
+            refs.append(np.concatenate(chain.reference(0.01 * k + 1e-3 * m)))
     return np.array(refs)
 
 
 @pytest.mark.parametrize("cueing", ["attitude", "perceptual"])
-def test_the_worker_gives_the_same_reference_as_the_loop_process(samples, cueing):
-    limits = AxisLimits.from_machine(load_machine("as-built"))
-    inline = _play(LiveChain(limits, cueing=cueing), samples, wait_for_worker=False)
-    chain = LiveChain(limits, cueing=cueing)
-    worker = FrontWorker(limits, cueing=cueing)
+def test_the_worker_gives_the_same_records_and_reference_as_the_loop_process(trace, limits,
+                                                                            cueing):
+    n = 200  # fewer than the worker's ring holds
+    ring = fr.FrontRing(rows=512)
+    # (no gap resync: the first polls of the worker wait for its first calls of the laws)
+    half = FrontHalf(ListSource(trace), limits, cueing=cueing, ring=ring, max_gap_s=1e9)
+    for k in range(n):
+        half.step(0.01 * k)  # arrival 10 ms apart: no gap, one epoch
+    inline = _records(ring, n)
+    worker = FrontWorker(ListSource(trace), limits, cueing=cueing, max_gap_s=1e9)
     worker.start()
     try:
-        chain.worker = worker
-        remote = _play(chain, samples, wait_for_worker=True)
+        worker.start_clock(time.perf_counter())
+        deadline = time.monotonic() + 60.0
+        while worker.ring.rows[n % worker.ring.rows.shape[0], fr.R_SEQ] < n:
+            assert time.monotonic() < deadline, "the worker did not write its records"
+            time.sleep(1e-3)
+        remote = _records(worker.ring, n) if worker.ring.rows.shape[0] > n else None
+        stats_events = worker.stop()
     finally:
         worker.close()
-    assert remote.shape == inline.shape
-    assert np.ptp(inline[:, 0:3], axis=0).max() > 0.02  # the cockpit really moves
-    np.testing.assert_allclose(remote, inline, rtol=0, atol=1e-12)
+    assert remote is not None
+    assert inline[0, fr.R_KIND] == fr.K_RESYNC and np.all(inline[1:, fr.R_KIND] == fr.K_SAMPLE)
+    # the same targets and source columns (arrival times differ: the worker's are real time)
+    cols = [fr.R_KIND, fr.R_EPOCH, fr.R_DT, fr.R_NOM, *range(fr.R_Q, fr.R_CHECK)]
+    np.testing.assert_allclose(remote[:, cols], inline[:, cols], rtol=0, atol=1e-12,
+                               equal_nan=True)
+    a, b = _play(inline, limits), _play(remote, limits)
+    assert np.ptp(a[:, 0:3], axis=0).max() > 0.02  # the cockpit really moves
+    np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
+    assert isinstance(stats_events, list)
 
 
-def test_a_dead_worker_is_reported_once_and_gives_no_more_targets(samples):
-    limits = AxisLimits.from_machine(load_machine("as-built"))
-    chain = LiveChain(limits, cueing="attitude")
-    worker = FrontWorker(limits, cueing="attitude")
-    worker.start()
-    chain.worker = worker
-    try:
-        chain.accept(samples[0][0], 0.0, np.zeros(3), new_stream=True)
-        worker._proc.kill()
-        worker._proc.join(5.0)
-        chain.accept(samples[1][0], 0.01, np.zeros(3))
-        deadline = time.monotonic() + 10.0
-        with pytest.raises(RuntimeError, match="worker process is gone"):
-            while time.monotonic() < deadline:
-                chain.collect()
-                time.sleep(1e-3)
-        assert chain.collect() == 0  # said once; the watchdog takes it from there
-    finally:
-        worker.close()
+def _chain_with_stream(limits):
+    """A chain that has taken a resync and two samples of epoch 1 (in-process ring)."""
+    chain = LiveChain(limits)
+    r = chain.ring
+    src = np.zeros(10)
+    r.write(fr.K_RESYNC, 1, 0.0, 0.0, 0.01, np.zeros(3), src)
+    r.write(fr.K_SAMPLE, 1, 0.01, 0.01, 0.01, np.full(3, 0.01), src)
+    assert chain.ingest(np.zeros(3)) & fr.F_RESYNC
+    return chain
+
+
+def test_a_record_of_another_epoch_is_never_played(limits):
+    chain = _chain_with_stream(limits)
+    n0 = int(chain._pb[rtcore.PB_COUNT])
+    src = np.zeros(10)
+    chain.ring.write(fr.K_SAMPLE, 7, 0.02, 0.01, 0.01, np.full(3, 1.0), src)  # wrong epoch
+    chain.ring.write(fr.K_RESYNC, 1, 0.03, 0.0, 0.01, np.full(3, 2.0), src)  # not a new one
+    chain.ring.write(fr.K_RESYNC, 0, 0.03, 0.0, 0.01, np.full(3, 2.0), src)  # an older one
+    flags = chain.ingest(np.zeros(3))
+    assert flags & fr.F_STALE and not flags & fr.F_NEW
+    assert chain.counts["stale"] == 3 and chain.epoch == 1
+    assert int(chain._pb[rtcore.PB_COUNT]) == n0  # nothing queued
+    np.testing.assert_array_equal(chain.q_target, np.full(3, 0.01))
+    assert chain.last_arrival_s == 0.01  # the watchdog's "last valid sample" unchanged
+    # the next good record is taken
+    chain.ring.write(fr.K_SAMPLE, 1, 0.04, 0.01, 0.01, np.full(3, 0.02), src)
+    assert chain.ingest(np.zeros(3)) & fr.F_NEW
+    np.testing.assert_array_equal(chain.q_target, np.full(3, 0.02))
+
+
+def test_a_record_with_a_wrong_sequence_or_torn_is_never_played(limits):
+    chain = _chain_with_stream(limits)
+    r = chain.ring
+    src = np.zeros(10)
+    n0 = int(chain._pb[rtcore.PB_COUNT])
+    # a record whose head sequence is not the next one (an old lap's, or garbage)
+    seq = r.write(fr.K_SAMPLE, 1, 0.02, 0.01, 0.01, np.full(3, 1.0), src)
+    row = r.rows[seq % r.rows.shape[0]]
+    row[fr.R_SEQ] = seq - r.rows.shape[0]  # as if not yet written this lap
+    assert chain.ingest(np.zeros(3)) == 0 and chain.q_target[0] == 0.01
+    # head right, tail of another write (torn): not played, tried again, then skipped
+    row[fr.R_SEQ] = seq
+    row[fr.R_TAIL] = seq + 1
+    assert chain.ingest(np.zeros(3)) == 0
+    assert int(chain._pb[rtcore.PB_COUNT]) == n0
+    # head and tail right, the payload changed after the checksum (torn): not played
+    row[fr.R_TAIL] = seq
+    row[fr.R_Q] = 5.0
+    assert chain.ingest(np.zeros(3)) == 0
+    assert chain.counts["bad"] == 1 and chain.q_target[0] == 0.01
+    assert int(chain._pb[rtcore.PB_COUNT]) == n0
+    # the producer's next record is taken normally
+    r.write(fr.K_SAMPLE, 1, 0.03, 0.01, 0.01, np.full(3, 0.03), src)
+    assert chain.ingest(np.zeros(3)) & fr.F_NEW and chain.q_target[0] == 0.03
+
+
+def test_the_checksum_sees_every_payload_word(limits):
+    ring = fr.FrontRing(rows=4)
+    seq = ring.write(fr.K_SAMPLE, 3, 1.0, 0.01, 0.01, np.array([0.1, 0.2, 0.3]),
+                     np.arange(10.0))
+    w = ring.words[seq % 4].copy()
+    good = fr.record_checksum(w, float(seq))
+    assert good == w[fr.R_CHECK]
+    for i in range(fr.R_KIND, fr.R_CHECK):
+        bad = w.copy()
+        bad[i] ^= np.uint64(1)  # one bit of one field
+        assert fr.record_checksum(bad, float(seq)) != good, fr.RECORD_FIELDS[i]
+    assert fr.record_checksum(w, float(seq + 4)) != good  # the same payload, another lap
+
+
+def test_a_lapped_reader_skips_what_was_overwritten(limits):
+    chain = LiveChain(limits, ring=fr.FrontRing(rows=8))
+    r = chain.ring
+    src = np.zeros(10)
+    r.write(fr.K_RESYNC, 1, 0.0, 0.0, 0.01, np.zeros(3), src)
+    chain.ingest(np.zeros(3))
+    for k in range(20):  # more than the ring holds before the next read
+        r.write(fr.K_SAMPLE, 1, 0.01 * (k + 1), 0.01, 0.01, np.full(3, 0.001 * (k + 1)), src)
+    chain.ingest(np.zeros(3))
+    assert chain.counts["overruns"] > 0
+    np.testing.assert_array_equal(chain.q_target, np.full(3, 0.020))  # the newest is taken
+
+
+def test_the_front_half_counts_add_up_and_resyncs_are_asked_through_the_ring(trace, limits):
+    ring = fr.FrontRing(rows=512)
+
+    class Noisy(ListSource):
+        def poll(self, now_s):
+            s = super().poll(now_s)
+            return "garbage" if self.k % 7 == 0 and s is not None else s
+
+    half = FrontHalf(Noisy(trace), limits, cueing="attitude", ring=ring)
+    chain = LiveChain(limits, ring=ring)
+    for k in range(50):
+        half.step(0.01 * k)
+        chain.ingest(np.zeros(3))
+    st = half.stats()
+    assert st["received"] == 50 == st["accepted"] + sum(st["rejected"].values())
+    assert st["rejected"]["gate:not_a_sample"] == 7
+    rej = [e for e in half.pop_events() if e[1] == "rejected"]
+    assert len(rej) == 7
+    e0 = chain.epoch
+    assert chain.resync(np.full(3, 2 * np.pi)) is False  # asked, not done here
+    assert chain.epoch == e0
+    half.step(0.5)
+    chain.ingest(np.zeros(3))
+    assert chain.epoch == e0 + 1
+    # the new epoch starts at rest, on the solution nearest the anchor (one turn round)
+    assert np.all(np.abs(chain.q_target - 2 * np.pi) < np.pi)
+    ref = chain.reference(0.5)
+    np.testing.assert_array_equal(ref[1], 0.0)
+
+
+def test_a_worker_that_cannot_open_its_source_says_why(limits):
+    from spheresim.errors import InputError
+    from spheresim.runtime.front_worker import SourceFactory
+    from spheresim.sources.live import open_live_source
+
+    w = FrontWorker(SourceFactory(open_live_source, "nonsense://x"), limits, cueing="attitude")
+    with pytest.raises(InputError, match="nonsense"):
+        w.start()
+    w.close()

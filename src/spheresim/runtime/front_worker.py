@@ -52,24 +52,15 @@ class SourceFactory:
         return str(self.args[0]) if self.args else getattr(self.make, "__name__", "source")
 
 
-def _untrack(shm) -> None:
-    """The loop owns the shared memory: the worker's attach must not unlink it at its exit."""
-    try:
-        from multiprocessing import resource_tracker
-
-        resource_tracker.unregister(shm._name, "shared_memory")  # noqa: SLF001
-    except Exception:
-        pass
-
-
 def _serve(conn, shm_name: str, rows: int, source, limits, cueing: str, cueing_params,
            max_gap_s: float) -> None:
     """The worker process: a FrontHalf stepped on the loop's clock until the stop flag."""
     from ..pipeline.front import FrontEnd
     from .front_half import FrontHalf
 
+    # (Spawned children share the loop's resource tracker: the attach registers the same name
+    # again, a no-op, and the loop's unlink unregisters it.)
     shm = shared_memory.SharedMemory(name=shm_name)
-    _untrack(shm)
     ring = FrontRing(shm.buf, rows=rows)
     ctl = ring.control
     half = None
@@ -78,6 +69,7 @@ def _serve(conn, shm_name: str, rows: int, source, limits, cueing: str, cueing_p
         half = FrontHalf(src, limits, cueing=cueing, cueing_params=cueing_params, ring=ring,
                          max_gap_s=max_gap_s)
         FrontEnd.warm_up()
+        _warm_cueing(limits, cueing, cueing_params)
     except BaseException as exc:
         ctl[C_STATE] = S_FAILED
         try:
@@ -126,6 +118,22 @@ def _serve(conn, shm_name: str, rows: int, source, limits, cueing: str, cueing_p
         half.close()
         del ring, ctl
         shm.close()
+
+
+def _warm_cueing(limits, cueing: str, cueing_params) -> None:
+    """The cueing's and the IK's first calls (numba loads or compiles) on a throwaway front
+    end, before the worker says it is ready: else the first samples of the run wait for them
+    (and the arrival gap starts a new epoch)."""
+    import numpy as np
+
+    from ..pipeline.front import FrontEnd
+    from .gate import CheckedSample
+
+    fe = FrontEnd(limits, cueing=cueing, cueing_params=cueing_params)
+    g = np.array([0.0, 0.0, -9.80665])
+    fe.reset(CheckedSample(0.0, np.eye(3), np.zeros(3), np.zeros(3), g), q_anchor=np.zeros(3))
+    for k in range(1, 4):
+        fe.target(CheckedSample(0.01 * k, np.eye(3), np.zeros(3), np.zeros(3), g), 0.01)
 
 
 class FrontWorker:
