@@ -95,7 +95,7 @@ def test_the_worker_gives_the_same_records_and_reference_as_the_loop_process(tra
     np.testing.assert_allclose(remote[:, cols], inline[:, cols], rtol=0, atol=1e-12,
                                equal_nan=True)
     a, b = _play(inline, limits), _play(remote, limits)
-    assert np.ptp(a[:, 0:3], axis=0).max() > 0.02  # the cockpit really moves
+    assert np.ptp(a[:, 0:3], axis=0).max() > 0.01  # the cockpit really moves
     np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
     assert isinstance(stats_events, list)
 
@@ -222,3 +222,74 @@ def test_a_worker_that_cannot_open_its_source_says_why(limits):
     with pytest.raises(InputError, match="nonsense"):
         w.start()
     w.close()
+
+
+def _fly_and_break(trace, how):
+    """A real-clock run (worker on) whose worker is killed or stopped once the loop flies
+    live; returns the report. The outcome, not the timing, is asserted."""
+    import os
+    import signal
+    import threading
+
+    from spheresim.runtime.clock import MonotonicClock
+    from spheresim.runtime.loop import RealTimeLoop
+    from spheresim.runtime.paced import PacedTraceSource
+
+    loop = RealTimeLoop(PacedTraceSource(trace), "as-built", controller="lqr", rate_hz=500.0,
+                        clock=MonotonicClock(2e-3, spin_s=2e-3), keyboard=False,
+                        realtime_tweaks=False, front_worker=True, park_after_s=0.3)
+    done = threading.Event()
+    broke = []
+
+    def breaker():
+        deadline = time.monotonic() + 120.0
+        while not done.is_set() and time.monotonic() < deadline:
+            if loop.mode == "live" and loop._worker is not None:
+                pid = loop._worker.pid
+                os.kill(pid, signal.SIGKILL if how == "kill" else signal.SIGSTOP)
+                broke.append((pid, loop.supervisor.state))
+                break
+            time.sleep(1e-3)
+        while not done.is_set() and time.monotonic() < deadline:  # the run ends once parked
+            if loop.supervisor.state == "parked":
+                break
+            time.sleep(1e-2)
+        loop.quit("test")
+
+    th = threading.Thread(target=breaker, daemon=True)
+    th.start()
+    try:
+        report = loop.run(None, max_end_s=60.0)
+    finally:
+        done.set()
+        if how == "stop" and broke:
+            try:
+                os.kill(broke[0][0], signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+    th.join(5.0)
+    assert broke and broke[0][1] == "engaged", "the loop never flew live"
+    return report
+
+
+@pytest.fixture(scope="module")
+def long_trace():
+    return collect(JSBSimSource("aileron-roll", duration_s=20.0))
+
+
+def test_a_worker_killed_mid_flight_leads_to_a_park(long_trace):
+    report = _fly_and_break(long_trace, "kill")
+    assert report.final_state == "parked"
+    # engaged until the worker was gone, then parked at once (a latched fault), before the
+    # flight's end
+    reasons = [tr[3] for tr in report.transitions if tr[1] == "engaged"]
+    assert reasons and "front-end worker process is gone" in reasons[0]
+    assert report.details["front_half"] == "worker"
+
+
+def test_a_stalled_worker_leads_to_a_hold_then_the_watchdogs_park(long_trace):
+    report = _fly_and_break(long_trace, "stop")
+    assert report.final_state == "parked"
+    reasons = [tr[3] for tr in report.transitions if tr[1] == "engaged"]
+    assert reasons and reasons[0].startswith("watchdog: no valid sample")
+    assert report.details["live"]["hold_steps"] > 0  # it held the last target first

@@ -129,8 +129,15 @@ def build_source(spec: str, *, aircraft: str | None = None, jsbsim_duration_s: f
     if scheme in _LIVE_SCHEMES:
         from ..sources.live import open_live_source
 
-        return open_live_source(text, allow_remote=allow_remote,
-                                allow_from=allow_from or []), None
+        from .front_worker import SourceFactory
+
+        # Opened here first, so a bad spec or a port in use is a one-line error before
+        # anything starts; then closed, and opened again where it is polled (the front-end
+        # worker binds its socket in its own process; a port taken in between fails there,
+        # with the same message).
+        kw = {"allow_remote": allow_remote, "allow_from": list(allow_from or [])}
+        open_live_source(text, **kw).close()
+        return SourceFactory(open_live_source, text, **kw), None
     if "://" in text:
         raise InputError(f"--source {text!r}: unknown scheme {scheme!r}; expected "
                          "jsbsim:MANEUVER, csv:PATH, fgnative://HOST:PORT or xplane://HOST:PORT")
