@@ -353,23 +353,30 @@ def test_all_finite_any_shape():
         assert not rtcore.all_finite(a)
 
 
-def test_the_worker_gets_the_sample_bit_for_bit():
+def test_the_loop_gets_the_samples_fields_through_the_ring_bit_for_bit(machine):
+    """A record's source columns and target, written by the front half and read by the
+    loop's compiled intake, are the very numbers (the log's source columns in degrees as
+    log.SourceFields gives them; the target as given)."""
     from scipy.spatial.transform import Rotation
 
-    from spheresim.runtime.front_worker import pack_sample, unpack_sample
+    from spheresim.runtime import front_ring as fr
     from spheresim.runtime.gate import CheckedSample
+    from spheresim.runtime.limits import axis_limits
+    from spheresim.runtime.live_chain import LiveChain
+    from spheresim.runtime.log import SourceFields
 
     R = Rotation.from_euler("ZYX", [0.3, -0.2, 1.1]).as_matrix()
-    for f in (np.array([0.1, -9.81, 1e-300]), None):
-        s = CheckedSample(12.345678901234, R, np.array([1.1, -0.2, 0.3]),
+    chain = LiveChain(axis_limits(machine))
+    for k, f in enumerate((np.array([0.1, -9.81, 1e-300]), None)):
+        s = CheckedSample(12.345678901234 + k, R, np.array([1.1, -0.2, 0.3]),
                           np.array([1e-9, 2.5, -3.0]), f)
-        back = unpack_sample(pack_sample(s))
-        assert back.t_s == s.t_s and np.array_equal(back.R_nb, s.R_nb)
-        assert np.array_equal(back.euler_rad, s.euler_rad)
-        assert np.array_equal(back.omega_body_rad_s, s.omega_body_rad_s)
-        assert (back.specific_force_body_m_s2 is None) == (f is None)
-        if f is not None:
-            assert np.array_equal(back.specific_force_body_m_s2, f)
+        q = np.array([0.1234567890123, -2.0 / 3.0, np.pi])
+        want = np.array(SourceFields()(s))
+        chain.ring.write(fr.K_RESYNC, k + 1, 0.5, 0.0, 0.01, q, want)
+        assert chain.ingest(np.zeros(3)) & fr.F_RESYNC
+        np.testing.assert_array_equal(chain.source_fields, want)
+        np.testing.assert_array_equal(chain.q_target, q)
+        assert np.isnan(chain.source_fields[-1]) == (f is None)
 
 
 @pytest.mark.parametrize("controller", ["computed-torque", "lqi"])
