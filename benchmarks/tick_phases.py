@@ -26,9 +26,9 @@ def main(argv=None) -> int:
             tick.append(float(row["tick_us"]) if row["tick_us"] else np.nan)
     st, us = np.array(states), np.array(tick)
     k = np.arange(len(us))
-    for state in ("engaged", "parked"):
+    for state in dict.fromkeys(states):
         m = st == state
-        if not m.any():
+        if m.sum() < 10 * a.period:
             continue
         u = us[m]
         print(f"{state}: {m.sum()} ticks, p50 / p99 / max {np.percentile(u, 50):.0f} / "
@@ -36,6 +36,8 @@ def main(argv=None) -> int:
               f"{100 * np.mean(u > 100):.1f} %")
         for ph in range(a.period):
             v = us[m & (k % a.period == ph)]
+            if not v.size:
+                continue
             print(f"  phase {ph}: p50 {np.percentile(v, 50):5.0f}  p99 {np.percentile(v, 99):6.0f}"
                   f"  max {v.max():7.0f} us  (> 100 us: {100 * np.mean(v > 100):4.1f} %)")
     return 0

@@ -31,7 +31,14 @@ from .front_ring import C_HEART, C_STATE, C_STOP, C_T0, S_ENDED, S_FAILED, S_REA
 
 __all__ = ["FrontWorker", "SourceFactory"]
 
-_POLL_S = 5e-4  # the worker's poll period (s) when the source has nothing to wait on
+# How long the worker waits between polls at most (s): for the loop's requests (a
+# resynchronisation when it engages: answered within this) and a source without a due time or a
+# descriptor. Each wake-up of the worker's core cost the loop's ticks on the other core
+# (measured: polling every 0.5 ms made every tick ~40 us slower on this 2-vCPU machine), so the
+# worker sleeps until a paced source's next sample is due, or until a UDP source's socket has
+# data.
+_POLL_S = 1e-2
+_EARLY_S = 2e-4  # woken this much before a paced sample is due (the sleep's own lateness)
 _EVENTS_EVERY_S = 0.02  # events and statistics sent at most this often
 
 
@@ -80,12 +87,17 @@ def _serve(conn, shm_name: str, rows: int, source, limits, cueing: str, cueing_p
         return
     ctl[C_STATE] = S_READY
     conn.send(("ready", None, None))
+    next_due = getattr(src, "next_due_s", None)
+    if not callable(next_due):
+        next_due = None
     fileno = getattr(src, "fileno", None)
     waiter = None
     if callable(fileno):
         try:
-            waiter = select.poll()
-            waiter.register(int(fileno()), select.POLLIN)
+            fd = int(fileno())
+            if fd >= 0:
+                waiter = select.poll()
+                waiter.register(fd, select.POLLIN)
         except Exception:
             waiter = None
     try:
@@ -102,8 +114,13 @@ def _serve(conn, shm_name: str, rows: int, source, limits, cueing: str, cueing_p
                 sent = t
             if waiter is not None:
                 waiter.poll(_POLL_S * 1e3)
-            else:
-                time.sleep(_POLL_S)
+                continue
+            wait = _POLL_S
+            due = next_due() if next_due is not None else None
+            if due is not None:
+                wait = min(wait, max(0.0, due - _EARLY_S - (time.perf_counter() - t0)))
+            if wait > 0.0:
+                time.sleep(wait)
         conn.send(("final", half.pop_events(), half.stats()))
         ctl[C_STATE] = S_ENDED
     except (BrokenPipeError, EOFError, OSError):

@@ -111,6 +111,15 @@ class PacedTraceSource:
                              extras=s.extras)
         return s
 
+    def next_due_s(self) -> float | None:
+        """Loop time (s) at which the next sample becomes due (inf when finished; None before
+        the first poll): how long a poller may sleep."""
+        if self._closed or self.finished:
+            return float("inf")
+        if self._start is None:
+            return None
+        return self._start + float(self._t[self._next])
+
     def close(self) -> None:
         """Stop the playback."""
         self._closed = True

@@ -717,6 +717,12 @@ class LiveSource:
         """``(ip, port)`` the source is locked onto (None: the next valid sender locks)."""
         return self._locked
 
+    def fileno(self) -> int:
+        """The socket's descriptor (a poller waits on it; -1 when there is none, e.g. closed
+        or a transport without one)."""
+        sock = getattr(self._transport, "_sock", None)
+        return sock.fileno() if sock is not None else -1
+
     def reset_sender_lock(self) -> None:
         """Release the sender lock (the operator's reset): the next valid sender locks."""
         self._locked = None
