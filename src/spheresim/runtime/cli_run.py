@@ -128,16 +128,16 @@ def build_source(spec: str, *, aircraft: str | None = None, jsbsim_duration_s: f
     scheme = text.split(":", 1)[0].lower() if ":" in text else ""
     if scheme in _LIVE_SCHEMES:
         from ..sources.live import open_live_source
-
         from .front_worker import SourceFactory
 
         # Opened here first, so a bad spec or a port in use is a one-line error before
         # anything starts; then closed, and opened again where it is polled (the front-end
         # worker binds its socket in its own process; a port taken in between fails there,
         # with the same message).
-        kw = {"allow_remote": allow_remote, "allow_from": list(allow_from or [])}
-        open_live_source(text, **kw).close()
-        return SourceFactory(open_live_source, text, **kw), None
+        senders = list(allow_from or [])
+        open_live_source(text, allow_remote=allow_remote, allow_from=senders).close()
+        return SourceFactory(open_live_source, text, allow_remote=allow_remote,
+                             allow_from=senders), None
     if "://" in text:
         raise InputError(f"--source {text!r}: unknown scheme {scheme!r}; expected "
                          "jsbsim:MANEUVER, csv:PATH, fgnative://HOST:PORT or xplane://HOST:PORT")
@@ -206,8 +206,10 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
                    help="overwrite an existing --log (and its .events.jsonl)")
     p.add_argument("--json", action="store_true", help="print the run report as JSON")
     p.add_argument("--front-worker", choices=["on", "off"], default="on",
-                   help="run cueing and inverse kinematics in a worker process one sample ahead "
-                        "(default on; off runs them in the loop's ticks; docs/runtime.md)")
+                   help="run the front half (the source, the sample gate, cueing and inverse "
+                        "kinematics) in a worker process that hands the loop its records "
+                        "through shared memory (default on; off runs it in the loop's ticks; "
+                        "docs/runtime.md)")
     p.add_argument("--allow-remote", action="store_true",
                    help="let a UDP source listen on a non-loopback address, or the UDP drive "
                         "talk to a controller off loopback")

@@ -44,11 +44,11 @@ __all__ = ["CONTROL_FIELDS", "RECORD_FIELDS", "FrontRing", "ring_ingest"]
 
 RECORD_FIELDS: tuple[str, ...] = ("seq", "kind", "epoch", "t_arrival_s", "dt_s", "nominal_dt_s",
                                   "q0", "q1", "q2", *SOURCE_COLUMNS, "check", "seq_tail")
-R_SEQ, R_KIND, R_EPOCH, R_TARR, R_DT, R_NOM, R_Q = 0, 1, 2, 3, 4, 5, 6
-R_SRC = 9
-R_CHECK = R_SRC + len(SOURCE_COLUMNS)
-R_TAIL = R_CHECK + 1
-RECORD_WIDTH = R_TAIL + 1
+_R = {n: k for k, n in enumerate(RECORD_FIELDS)}  # offsets from the names, never by hand
+R_SEQ, R_KIND, R_EPOCH, R_TARR, R_DT, R_NOM, R_Q = (_R[n] for n in (
+    "seq", "kind", "epoch", "t_arrival_s", "dt_s", "nominal_dt_s", "q0"))
+R_SRC, R_CHECK, R_TAIL = _R[SOURCE_COLUMNS[0]], _R["check"], _R["seq_tail"]
+RECORD_WIDTH = len(RECORD_FIELDS)
 #: Record kinds: a sample of the current stream; a resynchronisation (the first sample of a
 #: new epoch, its target at rest).
 K_SAMPLE, K_RESYNC = 1.0, 2.0
@@ -56,7 +56,10 @@ K_SAMPLE, K_RESYNC = 1.0, 2.0
 CONTROL_FIELDS: tuple[str, ...] = ("t0_s", "anchor0", "anchor1", "anchor2", "resync_req",
                                    "resync_anchor0", "resync_anchor1", "resync_anchor2",
                                    "relock", "stop", "state", "heartbeat_s")
-C_T0, C_ANCHOR, C_REQ, C_REQ_ANCHOR, C_RELOCK, C_STOP, C_STATE, C_HEART = 0, 1, 4, 5, 8, 9, 10, 11
+_C = {n: k for k, n in enumerate(CONTROL_FIELDS)}
+C_T0, C_ANCHOR, C_REQ, C_REQ_ANCHOR, C_RELOCK, C_STOP, C_STATE, C_HEART = (_C[n] for n in (
+    "t0_s", "anchor0", "resync_req", "resync_anchor0", "relock", "stop", "state",
+    "heartbeat_s"))
 CONTROL_WIDTH = len(CONTROL_FIELDS)
 #: Worker states in the control block.
 S_STARTING, S_READY, S_FAILED, S_ENDED = 0.0, 1.0, 2.0, 3.0
@@ -64,11 +67,11 @@ S_STARTING, S_READY, S_FAILED, S_ENDED = 0.0, 1.0, 2.0, 3.0
 #: The reader's cursor (int64): the next sequence number, records taken, stale, bad
 #: (unreadable records skipped), overruns (records overwritten before they were read).
 CURSOR_FIELDS: tuple[str, ...] = ("next", "taken", "stale", "bad", "overruns")
-U_NEXT, U_TAKEN, U_STALE, U_BAD, U_OVERRUN = 0, 1, 2, 3, 4
+U_NEXT, U_TAKEN, U_STALE, U_BAD, U_OVERRUN = range(len(CURSOR_FIELDS))
 #: The reader's facts (float64): epoch, nominal interval (s), last arrival (s), a bad
 #: record's sequence number seen on the previous call (NaN: none).
 INFO_FIELDS: tuple[str, ...] = ("epoch", "nominal_dt_s", "t_arrival_s", "bad_seen")
-I_EPOCH, I_NOM, I_TARR, I_BADSEEN = 0, 1, 2, 3
+I_EPOCH, I_NOM, I_TARR, I_BADSEEN = range(len(INFO_FIELDS))
 
 #: :func:`ring_ingest`'s result bits.
 F_NEW, F_RESYNC, F_FULL, F_STALE = 1, 2, 4, 8

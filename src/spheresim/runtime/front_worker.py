@@ -21,6 +21,7 @@ one that stalls writes no records: either way the watchdog holds and parks.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import select
 import time
 from multiprocessing import shared_memory
@@ -101,11 +102,16 @@ def _serve(conn, shm_name: str, rows: int, source, limits, cueing: str, cueing_p
         except Exception:
             waiter = None
     try:
+        parent = os.getppid()  # a loop that dies without stopping us: we end too
         while ctl[C_STOP] == 0.0 and ctl[C_T0] != ctl[C_T0]:  # NaN until the loop's clock starts
+            if os.getppid() != parent:
+                return
             time.sleep(_POLL_S)
         t0 = float(ctl[C_T0])
         sent = 0.0
         while ctl[C_STOP] == 0.0:
+            if os.getppid() != parent:
+                return
             t = time.perf_counter() - t0
             half.step(t)
             ctl[C_HEART] = t

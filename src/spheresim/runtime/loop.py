@@ -59,12 +59,12 @@ from ..control.compiled import CompiledController, ControllerBlock
 from ..control.factory import CONTROLLERS, make_controller
 from ..errors import InputError
 from ..model.machine import Machine, load_machine
+from . import front_ring as fr
 from . import rtcore
 from ._blas import blas_single_thread
 from .clock import FakeClock, MonotonicClock, measure_floor
 from .commands import CommandPort, KeyboardCommands, check_token, new_token
 from .drives import Drive, DriveFeedback, SimDrive
-from . import front_ring as fr
 from .front_half import FrontHalf
 from .live_chain import CUEING_MODES, LiveChain
 from .log import COLUMNS, ROW_GROUPS, ROW_WIDTH, RunLog, decode_rows
@@ -406,7 +406,7 @@ class RealTimeLoop:
 
     def _front_events(self, t: float, events) -> None:
         """The front half's events into the event log (a failing block latches its fault)."""
-        for te, kind, kw in events:
+        for _te, kind, kw in events:
             if kind == "block_error":
                 block = kw.get("block", "live chain")
                 self._block_error(t, block, RuntimeError(kw.get("error", "")))
@@ -524,9 +524,8 @@ class RealTimeLoop:
 
     def _inputs(self, t: float) -> None:
         """The tick's inputs before its command: operator commands (every ESTOP first), the
-        sample the gate passed on the previous tick, the source and the gate, the worker's
-        answers."""
-        sup, chain = self.supervisor, self.chain
+        front half when it runs in this process, and the front half's new records."""
+        chain = self.chain
         port = self.port
         if port is not None:  # what its reader process forwarded: every ESTOP first
             try:
@@ -816,9 +815,13 @@ class RealTimeLoop:
                                  cueing=self.cueing, cueing_params=self.cueing_params,
                                  max_gap_s=self.config.watchdog_s)
             self._worker = worker
-            worker.start()  # (a source that cannot open: its error, before anything moves)
-            assert worker.ring is not None
-            self.chain.ring = worker.ring
+            try:
+                worker.start()  # (a source that cannot open: its error, before anything moves)
+                assert worker.ring is not None
+                self.chain.ring = worker.ring
+            except BaseException:
+                worker.close()
+                raise
         else:
             from .front_worker import SourceFactory
 
@@ -827,11 +830,11 @@ class RealTimeLoop:
             self.front_half = FrontHalf(self.source, self.supervisor.shaping_limits,
                                         cueing=self.cueing, cueing_params=self.cueing_params,
                                         ring=self.chain.ring, max_gap_s=self.config.watchdog_s)
-        self._warm_up()
-        if self.log_path is not None:
-            self.log = RunLog(self.log_path, sender="caller")  # pumped after each tick
         kb = None
         try:
+            self._warm_up()
+            if self.log_path is not None:
+                self.log = RunLog(self.log_path, sender="caller")  # pumped after each tick
             if self.command_port_number is not None:
                 self.port = CommandPort(self.command_port_number, self.command,
                                         token=self.command_token)
@@ -903,8 +906,9 @@ class RealTimeLoop:
             wall0 = time.perf_counter()  # after gc.collect(), which takes long in a big process
             clock.start()
             if self._worker is not None:  # the worker's source plays on the loop's clock
-                self._worker.start_clock(clock.t0_ns * 1e-9 if getattr(clock, "t0_ns", None)
-                                         is not None else time.perf_counter())
+                t0_ns = getattr(clock, "t0_ns", None)
+                self._worker.start_clock(t0_ns * 1e-9 if t0_ns is not None
+                                         else time.perf_counter())
             sup.start("run start")
             self._event(0.0, "run_start", clock_t0_ns=clock.t0_ns, rate_hz=self.rate_hz,
                         machine=self.machine_spec, controller=self.controller_name,
