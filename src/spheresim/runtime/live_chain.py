@@ -191,6 +191,11 @@ class LiveChain:
         ctl = ring.control
         if anchor is None:
             anchor = ctl[fr.C_ANCHOR:fr.C_ANCHOR + 3].copy()
+        rows = ring.rows
+        nxt = int(self.cursor[fr.U_NEXT])
+        if rows[nxt % rows.shape[0], fr.R_SEQ] < nxt:  # nothing new (most ticks): no call
+            ctl[fr.C_ANCHOR:fr.C_ANCHOR + 3] = anchor
+            return 0
         while True:
             flags = fr.ring_ingest(ring.rows, ring.words, self.cursor, self.info, self._pb,
                                    self._cur, self._segs, self._segdt, self.shaper.row,
