@@ -93,7 +93,7 @@ def test_lane_rates_equal_the_reference_plant():
     to_lanes(np.array(xs), 0, xl)
     to_lanes(np.array(vs), 0, vl)
     to_lanes(np.array(rows), 0, pl)
-    plant_rates_lanes(xl, vl, pl, out)
+    plant_rates_lanes(xl, vl, pl, out, np.empty(6 * LANES))
     for b in range(LANES):
         got = out[b::LANES]
         want = plants[b % len(plants)].derivatives(xs[b], vs[b])

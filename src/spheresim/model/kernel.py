@@ -22,6 +22,7 @@ import numpy as np
 
 from ..blocks import Field, Layout
 from ..lanes import lane_version
+from ..vecmath import cos4, sin4
 from .actuators import ACTUATOR, N_ACTUATOR, current_rate, ring_torque, servo_current_demand
 from .machine import AXES
 from .plant import Plant
@@ -143,14 +144,37 @@ def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
+@nb.njit(cache=True, inline="always")
+def has_payload_moment(p):
+    """Whether plant row ``p``'s payload is off-centre (its gravity torque is not zero)."""
+    return (p[_MR] != 0.0) | (p[_MR + 1] != 0.0) | (p[_MR + 2] != 0.0)  # no branch
+
+
+@nb.njit(cache=True, inline="always")
+def angle_trig(p, th, ps, ph):
+    """The trigonometry the rigid terms need at the angles (rad) ``th, ps, ph``:
+    ``cos th, sin th, cos ps, sin ps, cos ph, sin ph``, by one call of glibc's vector sin
+    and cos (:mod:`spheresim.vecmath`; a lane block makes the same calls four scenarios at a
+    time, :func:`plant_rates_lanes`, with the same results). ``p`` (the plant row) is unused:
+    the signature of the law the controllers call too."""
+    s = sin4((th, ps, ph, ph))
+    c = cos4((th, ps, ph, ph))
+    return c[0], s[0], c[1], s[1], c[2], s[2]
+
+
 @nb.njit(cache=True, fastmath=_FM)
 def rigid_terms(p, th, ps, ph, thd, psd, phd):
     """Mass matrix (upper triangle, reflected rotors included), bias and gravity torques of the
     packed plant ``p`` at (q, qd), shared by the plant and the compiled computed-torque
     controller (:mod:`spheresim.pipeline.batch`). Returns 12 floats
     ``m00, m01, m02, m11, m12, m22, h0, h1, h2, g0, g1, g2``."""
-    cp, sp = math.cos(ps), math.sin(ps)
-    cf, sf = math.cos(ph), math.sin(ph)
+    cth, sth, cp, sp, cf, sf = angle_trig(p, th, ps, ph)
+    return rigid_terms_trig(p, cth, sth, cp, sp, cf, sf, thd, psd, phd)
+
+
+@nb.njit(cache=True, fastmath=_FM)
+def rigid_terms_trig(p, cth, sth, cp, sp, cf, sf, thd, psd, phd):
+    """:func:`rigid_terms` from the angles' cosines and sines (:func:`angle_trig`)."""
     jo, jm, ji = _JO, _JM, _JI
     # Angular velocities and velocity-product accelerations in own frames.
     wm0, wm1, wm2 = cp * thd, psd, sp * thd
@@ -185,7 +209,6 @@ def rigid_terms(p, th, ps, ph, thd, psd, phd):
     g1 = 0.0
     g2 = 0.0
     if r0 != 0.0 or r1 != 0.0 or r2 != 0.0:
-        cth, sth = math.cos(th), math.sin(th)
         u0 = cf * r0 - sf * r1
         u1 = sf * r0 + cf * r1
         u2 = r2
@@ -226,6 +249,23 @@ def plant_rates(x, v, p, out):
     clipped by the actuator laws to the drives' ranges): the equations of
     :mod:`spheresim.model.plant`, no allocation. (``error_model="numpy"``: see
     :func:`~spheresim.model.actuators.current_rate`.)"""
+    cth, sth, cp, sp, cf, sf = plant_trig(x, p)
+    plant_rates_trig(x, v, p, cth, sth, cp, sp, cf, sf, out)
+
+
+@nb.njit(cache=True, inline="always")
+def plant_trig(x, p):
+    """:func:`angle_trig` of the state ``x``'s angles for :func:`plant_rates_trig` (none for
+    an uncoupled plant: 1, 0, 1, 0, 1, 0)."""
+    if p[_COUPLED] == 0.0:
+        return 1.0, 0.0, 1.0, 0.0, 1.0, 0.0
+    return angle_trig(p, x[0], x[1], x[2])
+
+
+@nb.njit(cache=True, fastmath=_FM, error_model="numpy")
+def plant_rates_trig(x, v, p, cth, sth, cp, sp, cf, sf, out):
+    """:func:`plant_rates` given the angles' cosines and sines (:func:`angle_trig` of
+    ``x[0:3]``; unused by an uncoupled plant)."""
     d = _D
     t0 = ring_torque(p, _ACT, x[6]) - p[d] * x[3]
     t1 = ring_torque(p, _ACT + _NA, x[7]) - p[d + 1] * x[4]
@@ -233,8 +273,8 @@ def plant_rates(x, v, p, out):
     if p[_COUPLED] == 0.0:
         a0, a1, a2 = t0 / p[_JH], t1 / p[_JH + 1], t2 / p[_JH + 2]
     else:
-        m00, m01, m02, m11, m12, m22, h0, h1, h2, g0, g1, g2 = rigid_terms(
-            p, x[0], x[1], x[2], x[3], x[4], x[5])
+        m00, m01, m02, m11, m12, m22, h0, h1, h2, g0, g1, g2 = rigid_terms_trig(
+            p, cth, sth, cp, sp, cf, sf, x[3], x[4], x[5])
         b0, b1, b2 = t0 - h0 - g0, t1 - h1 - g1, t2 - h2 - g2
         # Solve M a = b by the adjugate of the symmetric 3x3 matrix: one division, a short
         # dependency chain (M is symmetric positive definite and well conditioned).
@@ -311,37 +351,68 @@ def rk4_steps(x, v, p, h, n):
 #: needs run-time overlap checks of its arrays, so 16 is the smallest block it vectorises
 #: (four AVX2 registers of doubles, two AVX-512 ones); 32 measured no faster.
 LANES = 16
-if 9 * LANES < max(N_PARAMS, 45):
-    raise ImportError("kernel.LANES too small for rk4_lanes' work arrays")
+if 9 * LANES < max(N_PARAMS, 45) or LANES % 4:
+    raise ImportError("kernel.LANES: too small for rk4_lanes' work arrays or not a "
+                      "multiple of 4 (vecmath's width)")
 
 _jv_lanes = lane_version(_jv, "p", width=LANES, fastmath=_FM)
-_rigid_terms_lanes = lane_version(rigid_terms, "p", width=LANES, calls={"_jv": _jv_lanes},
-                                  fastmath=_FM)
+_rigid_terms_lanes = lane_version(rigid_terms_trig, "p", width=LANES,
+                                  calls={"_jv": _jv_lanes}, fastmath=_FM)
+_has_payload_lanes = lane_version(has_payload_moment, "p", width=LANES)
 _servo_lanes = lane_version(servo_current_demand, "a", width=LANES, fastmath=_FM)
 _current_rate_lanes = lane_version(current_rate, "a", width=LANES, fastmath=_FM,
                                    calls={"servo_current_demand": _servo_lanes})
 _ring_torque_lanes = lane_version(ring_torque, "a", width=LANES, fastmath=_FM)
 _plant_rates_lanes = lane_version(
-    plant_rates, ("x", "v", "p", "out"), width=LANES, fastmath=_FM,
-    calls={"rigid_terms": _rigid_terms_lanes, "ring_torque": _ring_torque_lanes,
+    plant_rates_trig, ("x", "v", "p", "out"), width=LANES, fastmath=_FM,
+    calls={"rigid_terms_trig": _rigid_terms_lanes, "ring_torque": _ring_torque_lanes,
            "current_rate": _current_rate_lanes})
 _stable_substeps_lanes = lane_version(stable_substeps, "p", width=LANES)
 
 
 @nb.njit(cache=True, fastmath=_FM, error_model="numpy")
-def plant_rates_lanes(x, v, p, out):
+def plant_rates_lanes(x, v, p, out, trig):
     """:func:`plant_rates` of a lane block: states ``x`` (9 * LANES,), commands ``v``
     (3 * LANES,), parameters ``p`` (N_PARAMS * LANES,) -> ``out`` (9 * LANES,); element ``i``
-    of lane ``l`` at ``i * LANES + l`` (a loop LLVM vectorises)."""
+    of lane ``l`` at ``i * LANES + l``; ``trig`` (6 * LANES,) work array.
+
+    First the angles' sines and cosines, four lanes per call of glibc's vector functions
+    (:func:`angle_trig` per lane: the same values; the pitch angle's only when a lane has an
+    off-centre payload, the only use of them), into ``trig``; then the rest of the plant in a
+    loop over the lanes without calls, which LLVM vectorises. (Scalar libm calls inside that
+    loop cost 40 % of the step: each spilled the loop's live vector registers, all of them
+    caller-saved. Measured on this 2-core AMD EPYC, one thread: the lane RK4 step per scenario
+    ~490 ns before, see docs/performance.md for after.)"""
+    # (an integer OR over the lanes: a loop without branches, vectorised)
+    nonzero = 0
     for lane in range(LANES):
-        _plant_rates_lanes(x, v, p, out, lane)
+        nonzero |= _has_payload_lanes(p, lane)
+    payload = nonzero != 0
+    if not payload:
+        for lane in range(LANES):
+            trig[lane], trig[LANES + lane] = 1.0, 0.0
+    for g in range(0, LANES, 4):
+        for a in range(3):
+            if a == 0 and not payload:
+                continue
+            q = (x[a * LANES + g], x[a * LANES + g + 1], x[a * LANES + g + 2],
+                 x[a * LANES + g + 3])
+            s = sin4(q)
+            c = cos4(q)
+            for i in range(4):
+                trig[2 * a * LANES + g + i] = c[i]
+                trig[(2 * a + 1) * LANES + g + i] = s[i]
+    for lane in range(LANES):
+        _plant_rates_lanes(x, v, p, trig[lane], trig[LANES + lane], trig[2 * LANES + lane],
+                           trig[3 * LANES + lane], trig[4 * LANES + lane],
+                           trig[5 * LANES + lane], out, lane)
 
 
 @nb.njit(cache=True)
-def rk4_lanes(y, v, p, h, n, k1, k2, k3, k4, tmp):
+def rk4_lanes(y, v, p, h, n, k1, k2, k3, k4, tmp, trig):
     """:func:`rk4_inplace` of a lane block (layout of :func:`plant_rates_lanes`): ``y``
     (9 * LANES,) in place under commands ``v``, parameters ``p``; ``k1..k4, tmp`` work arrays
-    (9 * LANES,). The same arithmetic per lane as :func:`rk4_inplace`. Blocks whose lanes
+    (9 * LANES,), ``trig`` one of (6 * LANES,). The same arithmetic per lane as :func:`rk4_inplace`. Blocks whose lanes
     need different numbers of sub-steps (:func:`stable_substeps`) are stepped lane by lane."""
     m = _stable_substeps_lanes(p, h, 0)
     same = True
@@ -367,16 +438,16 @@ def rk4_lanes(y, v, p, h, n, k1, k2, k3, k4, tmp):
         n = n * m
     nn = 9 * LANES
     for _ in range(n):
-        plant_rates_lanes(y, v, p, k1)
+        plant_rates_lanes(y, v, p, k1, trig)
         for i in range(nn):
             tmp[i] = y[i] + 0.5 * h * k1[i]
-        plant_rates_lanes(tmp, v, p, k2)
+        plant_rates_lanes(tmp, v, p, k2, trig)
         for i in range(nn):
             tmp[i] = y[i] + 0.5 * h * k2[i]
-        plant_rates_lanes(tmp, v, p, k3)
+        plant_rates_lanes(tmp, v, p, k3, trig)
         for i in range(nn):
             tmp[i] = y[i] + h * k3[i]
-        plant_rates_lanes(tmp, v, p, k4)
+        plant_rates_lanes(tmp, v, p, k4, trig)
         for i in range(nn):
             y[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
@@ -411,7 +482,7 @@ def rk4_batch(xs, vs, ps, h, n):
             to_lanes(ps, lo, p)
         k1, k2, k3, k4, tmp = (np.empty(9 * LANES), np.empty(9 * LANES), np.empty(9 * LANES),
                                np.empty(9 * LANES), np.empty(9 * LANES))
-        rk4_lanes(y, v, p, h, n, k1, k2, k3, k4, tmp)
+        rk4_lanes(y, v, p, h, n, k1, k2, k3, k4, tmp, np.empty(6 * LANES))
         for lane in range(min(LANES, nb_ - lo)):
             for i in range(9):
                 out[lo + lane, i] = y[i * LANES + lane]

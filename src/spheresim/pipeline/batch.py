@@ -232,7 +232,7 @@ def _run_lanes(ps, cs, rs, x0s, lo, dt, n, substeps, rec, xs, vs, refs, tgts, su
     pl = np.empty(N_PARAMS * LANES)
     to_lanes(x0s, lo, y)
     to_lanes(ps, lo, pl)
-    work = np.empty((5, 9 * LANES))
+    work = np.empty((6, 9 * LANES))
     x = np.empty((LANES, 9))
     v = np.zeros((LANES, 3))
     cst = np.zeros((LANES, N_CONTROLLER_STATE))
@@ -273,7 +273,8 @@ def _lanes_loop(ps, cs, rs, x0s, lo, dt, n, substeps, rec, xs, vs, refs, tgts, s
             for j in range(3):
                 vl[j * LANES + lane] = v[lane, j]
         if k < n - 1:
-            rk4_lanes(y, vl, pl, h, substeps, work[0], work[1], work[2], work[3], work[4])
+            rk4_lanes(y, vl, pl, h, substeps, work[0], work[1], work[2], work[3], work[4],
+                      work[5])
     for lane in range(nl):
         b = lo + lane
         for i in range(9):
