@@ -28,6 +28,8 @@ change of the C library.
 
 from __future__ import annotations
 
+import platform
+
 import llvmlite.binding as llvm
 import numba as nb
 from llvmlite import ir
@@ -42,7 +44,13 @@ _SYMBOLS = {"sin": "_ZGVdN4v_sin", "cos": "_ZGVdN4v_cos"}
 
 
 def _find_libmvec() -> bool:
-    if "avx2" not in llvm.get_host_cpu_features():
+    # The vector argument travels in one AVX register only when numba compiles for the host
+    # CPU; a chosen target (NUMBA_CPU_NAME=generic for portable caches) may lack AVX, and the
+    # call would then pass it in two SSE registers, which libmvec does not read.
+    if nb.config.CPU_NAME or nb.config.CPU_FEATURES:
+        return False
+    if platform.machine() not in ("x86_64", "AMD64") or not llvm.get_host_cpu_features().get(
+            "avx2", False):
         return False
     try:
         llvm.load_library_permanently("libmvec.so.1")
