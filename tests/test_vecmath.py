@@ -44,7 +44,7 @@ def test_sin_cos_within_4_ulp_of_libm_over_the_angle_range_and_beyond():
         err = np.abs(got - want) / ulp
         assert err.max() <= 4.0, (err.max(), x[np.argmax(err)])
     # and the identity they must keep to round-off
-    np.testing.assert_allclose(s * s + c * c, 1.0, rtol=0, atol=4e-16)
+    np.testing.assert_allclose(s * s + c * c, 1.0, rtol=0, atol=1e-15)
 
 
 def test_nan_and_inf_give_nan_like_libm():

@@ -9,7 +9,8 @@ the scenarios in parallel over the cores (``numba.prange``).
 Why numba rather than numpy over a batch axis: measured on this model, a vectorised numpy step
 costs ~40 µs of interpreter overhead per call however small the batch, while the compiled RK4
 step is ~0.36 µs per scenario (see docs/performance.md). Plain IEEE arithmetic (no fast-math
-flags: see ``_FM``), so the scalar step and the lane blocks agree bit for bit.
+flags: see ``_FM``), so the scalar step and the lane blocks agree bit for bit; the angles'
+sines and cosines come from glibc's vector functions (:mod:`spheresim.vecmath`) in both.
 :mod:`spheresim.pipeline.batch` runs whole closed loops on these functions.
 """
 
@@ -262,7 +263,9 @@ def plant_trig(x, p):
     return angle_trig(p, x[0], x[1], x[2])
 
 
-@nb.njit(cache=True, fastmath=_FM, error_model="numpy")
+# Inlined into plant_rates: as a call of its own (ten arguments) the scalar RK4 step took
+# 990 ns instead of 760 ns (one thread, CPU time, this AMD EPYC).
+@nb.njit(cache=True, fastmath=_FM, error_model="numpy", inline="always")
 def plant_rates_trig(x, v, p, cth, sth, cp, sp, cf, sf, out):
     """:func:`plant_rates` given the angles' cosines and sines (:func:`angle_trig` of
     ``x[0:3]``; unused by an uncoupled plant)."""
@@ -381,8 +384,8 @@ def plant_rates_lanes(x, v, p, out, trig):
     off-centre payload, the only use of them), into ``trig``; then the rest of the plant in a
     loop over the lanes without calls, which LLVM vectorises. (Scalar libm calls inside that
     loop cost 40 % of the step: each spilled the loop's live vector registers, all of them
-    caller-saved. Measured on this 2-core AMD EPYC, one thread: the lane RK4 step per scenario
-    ~490 ns before, see docs/performance.md for after.)"""
+    caller-saved. Measured on this 2-core AMD EPYC, one thread, CPU time: the lane RK4 step
+    per scenario 430-500 ns before, 300-310 ns now; docs/performance.md.)"""
     # (an integer OR over the lanes: a loop without branches, vectorised)
     nonzero = 0
     for lane in range(LANES):
