@@ -6,7 +6,9 @@ structure of arrays, element ``i`` of lane ``l`` at ``i * width + l`` (``P[(o + 
 l]``, ``X[3 * width + l]``), and a loop over the lanes calls the law once per lane; LLVM turns
 that loop into SIMD code (4 doubles per AVX2 register, 8 per AVX-512 one) when the law has no
 branch it cannot turn into a select and no call it cannot vectorise (``math.sin``/``cos`` are
-vectorised as calls of the scalar libm function per element: numba's wheels have no SVML).
+vectorised as calls of the scalar libm function per element: numba's wheels have no SVML;
+the plant therefore takes its sines and cosines from :mod:`spheresim.vecmath`, outside its
+lane loop).
 
 :func:`lane_version` writes that second form from the law's own source, so that there is one
 hand-written law: each subscript of a named array parameter gets the lane's offset (``a[i]``

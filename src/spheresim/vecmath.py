@@ -47,7 +47,7 @@ def _find_libmvec() -> bool:
     # The vector argument travels in one AVX register only when numba compiles for the host
     # CPU; a chosen target (NUMBA_CPU_NAME=generic for portable caches) may lack AVX, and the
     # call would then pass it in two SSE registers, which libmvec does not read.
-    if nb.config.CPU_NAME or nb.config.CPU_FEATURES:
+    if getattr(nb.config, "CPU_NAME", None) or getattr(nb.config, "CPU_FEATURES", None):
         return False
     if platform.machine() not in ("x86_64", "AMD64") or not llvm.get_host_cpu_features().get(
             "avx2", False):
@@ -93,7 +93,6 @@ def _vector_function(name: str):
 
         return sig, codegen
 
-    vf.__name__ = f"{name}4"
     return vf
 
 

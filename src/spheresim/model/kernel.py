@@ -415,8 +415,9 @@ def plant_rates_lanes(x, v, p, out, trig):
 def rk4_lanes(y, v, p, h, n, k1, k2, k3, k4, tmp, trig):
     """:func:`rk4_inplace` of a lane block (layout of :func:`plant_rates_lanes`): ``y``
     (9 * LANES,) in place under commands ``v``, parameters ``p``; ``k1..k4, tmp`` work arrays
-    (9 * LANES,), ``trig`` one of (6 * LANES,). The same arithmetic per lane as :func:`rk4_inplace`. Blocks whose lanes
-    need different numbers of sub-steps (:func:`stable_substeps`) are stepped lane by lane."""
+    (9 * LANES,), ``trig`` one of (6 * LANES,). The same arithmetic per lane as
+    :func:`rk4_inplace`. Blocks whose lanes need different numbers of sub-steps
+    (:func:`stable_substeps`) are stepped lane by lane."""
     m = _stable_substeps_lanes(p, h, 0)
     same = True
     for lane in range(1, LANES):
