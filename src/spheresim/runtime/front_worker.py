@@ -77,7 +77,7 @@ def _serve(conn, shm_name: str, rows: int, source, limits, cueing: str, cueing_p
         half = FrontHalf(src, limits, cueing=cueing, cueing_params=cueing_params, ring=ring,
                          max_gap_s=max_gap_s)
         FrontEnd.warm_up()
-        _warm_cueing(limits, cueing, cueing_params)
+        warm_cueing(limits, cueing, cueing_params)
     except BaseException as exc:
         ctl[C_STATE] = S_FAILED
         try:
@@ -143,7 +143,7 @@ def _serve(conn, shm_name: str, rows: int, source, limits, cueing: str, cueing_p
         shm.close()
 
 
-def _warm_cueing(limits, cueing: str, cueing_params) -> None:
+def warm_cueing(limits, cueing: str, cueing_params) -> None:
     """The cueing's and the IK's first calls (numba loads or compiles) on a throwaway front
     end, before the worker says it is ready: else the first samples of the run wait for them
     (and the arrival gap starts a new epoch)."""
@@ -287,7 +287,7 @@ class FrontWorker:
         """Stop the worker (politely, then by force) and free the shared memory."""
         if self.ring is not None:
             self.ring.control[C_STOP] = 1.0
-        if self._proc is not None:
+        if self._proc is not None and self._proc.pid is not None:  # (None: never started)
             self._proc.join(timeout=2.0)
             if self._proc.is_alive():
                 self._proc.terminate()

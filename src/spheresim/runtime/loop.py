@@ -127,6 +127,15 @@ class RunReport:
         return out
 
 
+def _copy_as(a: np.ndarray) -> np.ndarray:
+    """A copy of ``a`` that is read-only where ``a`` is: numba compiles a function once per
+    kind of array, so a warm-up on writable copies of read-only buffers leaves the run's own
+    kind to be compiled inside a tick."""
+    c = a.copy()
+    c.flags.writeable = a.flags.writeable
+    return c
+
+
 def _floor_summary(floor: dict, missed: int, ticks: int) -> dict:
     """The floor measurements beside the run's own miss fraction."""
     runs = [floor[k] for k in ("before", "after") if k in floor]
@@ -758,6 +767,15 @@ class RealTimeLoop:
         rtcore.abs_max(np.zeros(3))
         rtcore.sample_checks(np.eye(3), np.zeros(3), np.zeros(3), 1.0)
         self._row(0.0, 0.0)
+        # The log row with the reference in either kind of array a tick passes (the Python
+        # step's outputs are writable, the steady tick's are the guard's read-only views): numba
+        # compiles a function again for each, which took 1.8 s inside the first run's tick.
+        for writable in (True, False):
+            ref3 = np.zeros((3, 3))
+            ref3.flags.writeable = writable
+            rtcore.write_row(self._rowbuf, 0, ROW_GROUPS, 0.0, 0.0, 0.0,
+                             self.chain.source_fields, self.chain.q_target, ref3[0], ref3[1],
+                             ref3[2], sup.feedback_buffer, self._v_last, 0.0, 0.0, 0.0)
         # The front half's reset (a resynchronisation runs it in the tick): its first call
         # took ~10 ms here (first calls of its laws); on a level, resting sample, then undone
         # by the run's own first reset.
@@ -767,6 +785,10 @@ class RealTimeLoop:
             level = CheckedSample(0.0, np.eye(3), np.zeros(3), np.zeros(3),
                                   np.array([0.0, 0.0, -9.80665]))
             self.front_half.front.reset(level, q_anchor=np.zeros(3))
+            # and the cueing's and the IK's steps, on a throwaway front end (as the worker)
+            from .front_worker import warm_cueing
+
+            warm_cueing(self.supervisor.shaping_limits, self.cueing, self.cueing_params)
         # The paths' planners and compiled evaluations (a moving start: both phases, both
         # blends), whose first calls would otherwise load or compile inside a tick.
         q1, v1 = np.full(3, 0.1), np.full(3, 0.05)
@@ -785,8 +807,8 @@ class RealTimeLoop:
         for kind, hp, sp in ((rtcore.K_PARKED, sup.program_path, sup.program_soft),
                              (rtcore.K_PATH, path.packed, soft.packed)):
             prog[rtcore.PR_KIND] = kind
-            arrays = [a.copy() for a in (*self._guard_arrays, *self.chain.playback_arrays,
-                                         *self._limiter_arrays)]
+            arrays = [_copy_as(a) for a in (*self._guard_arrays, *self.chain.playback_arrays,
+                                            *self._limiter_arrays)]
             gp, gs, greq, gout, pb, cur, segs, segdt, live, cp, counts = arrays
             rtcore.tick_core(prog, np.zeros(3), hp, sp, sup.trip, np.zeros(9), np.zeros(9), gp,
                              gs, greq, gout, pb, cur, segs, segdt, live, self.ctl.row,
