@@ -299,6 +299,8 @@ def tick_section(machine, *, duration_s: float) -> dict:
         loop = CompiledLoop(plant, ctl)
         x = np.concatenate([q0, np.zeros(6)])
         played = np.zeros((3, 3))
+        # First calls compile or load (seconds), which is not a tick: on a throwaway loop.
+        CompiledLoop(plant, ctl).play(x.copy(), np.zeros((3, 3)), 0.0, h)
         t = np.asarray(trace.t_s)
         ticks, inline, front, fetch = [], [], [], []
         for k in range(1, len(t) - 1):
