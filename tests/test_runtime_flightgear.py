@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 import pytest
+from fg_jsbsim import f16_with_flightgear_output
 
 from spheresim.cueing.attitude import aircraft_orientation_BI, felt_gravity_direction_I
 from spheresim.model.kinematics import orientation
@@ -42,22 +43,7 @@ class JSBSimSender(threading.Thread):
     def __init__(self, port, tmp_path, *, lead_s, roll_s, duration_s, live=lambda: True,
                  settle_s=0.3):
         super().__init__(daemon=True)
-        import jsbsim
-
-        directive = tmp_path / "fg_out.xml"
-        directive.write_text(
-            '<?xml version="1.0"?>\n'
-            f'<output type="FLIGHTGEAR" name="127.0.0.1" port="{port}" protocol="UDP" '
-            'rate="60"/>\n', encoding="utf-8")
-        fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
-        fdm.set_debug_level(0)
-        assert fdm.set_output_directive(str(directive))
-        assert fdm.load_model("f16")
-        fdm.set_dt(1.0 / 120.0)
-        fdm["ic/h-sl-ft"] = 10000.0
-        fdm["ic/vt-fps"] = 600.0
-        assert fdm.run_ic()
-        fdm["propulsion/set-running"] = -1
+        fdm = f16_with_flightgear_output(port, tmp_path)
         fdm["simulation/do_simple_trim"] = 1
         self.fdm = fdm
         self.lead_s, self.roll_s, self.duration_s = lead_s, roll_s, duration_s

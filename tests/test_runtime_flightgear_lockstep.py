@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import pytest
+from fg_jsbsim import f16_with_flightgear_output
 
 from spheresim.cueing.attitude import aircraft_orientation_BI, felt_gravity_direction_I
 from spheresim.model.kinematics import orientation
@@ -34,27 +35,12 @@ class LockstepJSBSim:
     Everything else (stats, events, close) is the real source's."""
 
     def __init__(self, tmp_path, *, roll_s: float):
-        import jsbsim
-
         self._src = open_live_source("fgnative://127.0.0.1:0")
-        directive = tmp_path / "fg_out.xml"
-        directive.write_text(
-            '<?xml version="1.0"?>\n'
-            f'<output type="FLIGHTGEAR" name="127.0.0.1" port="{self._src.local_address[1]}" '
-            'protocol="UDP" rate="60"/>\n', encoding="utf-8")
-        fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
-        fdm.set_debug_level(0)
-        assert fdm.set_output_directive(str(directive))
-        assert fdm.load_model("f16")
-        fdm.set_dt(1.0 / 120.0)
-        fdm["ic/h-sl-ft"] = 10000.0
-        fdm["ic/vt-fps"] = 600.0
-        assert fdm.run_ic()
+        fdm = f16_with_flightgear_output(self._src.local_address[1], tmp_path)
         self.fdm, self.roll_s = fdm, roll_s
         # JSBSim's phi, theta, psi (rad) at every frame it outputs: the initial condition (its
         # output writer sends one frame there, before the trim), then every step.
         self.attitude: list[tuple[float, ...]] = [self._attitude()]
-        fdm["propulsion/set-running"] = -1
         fdm["simulation/do_simple_trim"] = 1
         self.loop: RealTimeLoop | None = None
         self.frames = 0
