@@ -1,8 +1,13 @@
 """An F-16 in JSBSim, trimmed at 10,000 ft and 600 ft/s, whose own FLIGHTGEAR (FGNetFDM v24)
 output writer sends 60 Hz UDP datagrams to 127.0.0.1:``port`` (the model runs at 120 Hz): the
-sender of the FlightGear tests (``test_runtime_flightgear*.py``)."""
+sender of the FlightGear tests (``test_runtime_flightgear*.py``), and their felt-up criterion."""
 
 import jsbsim
+import numpy as np
+
+from spheresim.cueing.attitude import aircraft_orientation_BI, felt_gravity_direction_I
+from spheresim.model.kinematics import orientation
+from spheresim.sources.base import euler321_to_R
 
 
 def f16_with_flightgear_output(port: int, tmp_path) -> jsbsim.FGFDMExec:
@@ -23,3 +28,18 @@ def f16_with_flightgear_output(port: int, tmp_path) -> jsbsim.FGFDMExec:
     assert fdm.run_ic()
     fdm["propulsion/set-running"] = -1
     return fdm
+
+
+def felt_up_while_live(loop) -> tuple[np.ndarray, np.ndarray]:
+    """At every tick the loop flew live: the pilot's felt "up" (unit vector, cockpit axes) in
+    the cockpit, from the measured joint angles, and in the aircraft, from the logged source
+    attitude (the attitude-cueing criterion: the two agree, up to the chain's lag)."""
+    h = loop.history()
+    live = np.flatnonzero(h["mode"] == "live")
+    q = np.c_[h["theta_rad"], h["psi_rad"], h["phi_rad"]][live]
+    eul = np.radians(np.c_[h["source_roll_deg"], h["source_pitch_deg"],
+                           h["source_heading_deg"]])[live]
+    R_nb = euler321_to_R(eul[:, 0], eul[:, 1], eul[:, 2])
+    up_cockpit = np.array([felt_gravity_direction_I(orientation(x)) for x in q])
+    up_aircraft = np.array([felt_gravity_direction_I(aircraft_orientation_BI(r)) for r in R_nb])
+    return up_cockpit, up_aircraft

@@ -12,13 +12,10 @@ import time
 
 import numpy as np
 import pytest
-from fg_jsbsim import f16_with_flightgear_output
+from fg_jsbsim import f16_with_flightgear_output, felt_up_while_live
 
-from spheresim.cueing.attitude import aircraft_orientation_BI, felt_gravity_direction_I
-from spheresim.model.kinematics import orientation
 from spheresim.model.machine import load_machine
 from spheresim.runtime import RealTimeLoop, SupervisorConfig
-from spheresim.sources.base import euler321_to_R
 from spheresim.sources.live import open_live_source
 
 # Real time on a real socket: what arrives and how closely the rings follow depend on the
@@ -135,18 +132,11 @@ def test_the_source_values_are_jsbsims_attitude(flown):
 
 def test_the_pilot_feels_the_aircrafts_up_while_live(flown):
     _, loop, _, _, _ = flown
-    h = loop.history()
-    live = np.flatnonzero(h["mode"] == "live")
-    q = np.c_[h["theta_rad"], h["psi_rad"], h["phi_rad"]][live]
-    eul = np.radians(np.c_[h["source_roll_deg"], h["source_pitch_deg"],
-                           h["source_heading_deg"]])[live]
-    R_nb = euler321_to_R(eul[:, 0], eul[:, 1], eul[:, 2])
-    up_cockpit = np.array([felt_gravity_direction_I(orientation(x)) for x in q])
-    up_aircraft = np.array([felt_gravity_direction_I(aircraft_orientation_BI(r)) for r in R_nb])
+    up_cockpit, up_aircraft = felt_up_while_live(loop)
     # The shaped, tracked reference trails the aircraft: the cockpit's "up" must be the
     # aircraft's "up" of some instant within the last 0.3 s (150 ticks at 500 Hz).
     err = []
-    for k in range(150, len(live), 10):
+    for k in range(150, len(up_cockpit), 10):
         cos = up_aircraft[k - 150:k + 1] @ up_cockpit[k]
         err.append(math.degrees(math.acos(min(1.0, float(cos.max())))))
     err = np.array(err)

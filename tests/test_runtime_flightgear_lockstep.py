@@ -14,13 +14,10 @@ import math
 
 import numpy as np
 import pytest
-from fg_jsbsim import f16_with_flightgear_output
+from fg_jsbsim import f16_with_flightgear_output, felt_up_while_live
 
-from spheresim.cueing.attitude import aircraft_orientation_BI, felt_gravity_direction_I
-from spheresim.model.kinematics import orientation
 from spheresim.model.machine import load_machine
 from spheresim.runtime import FakeClock, RealTimeLoop, SupervisorConfig
-from spheresim.sources.base import euler321_to_R
 from spheresim.sources.live import open_live_source
 
 FAST = SupervisorConfig(soft_start_s=0.5, resume_soft_start_s=0.3, home_rate_fraction=1.0,
@@ -118,14 +115,7 @@ def test_the_logged_source_values_are_jsbsims_attitude(flown):
 
 def test_the_pilot_feels_the_aircrafts_up_while_live(flown):
     loop, _, _ = flown
-    h = loop.history()
-    live = np.flatnonzero(h["mode"] == "live")
-    q = np.c_[h["theta_rad"], h["psi_rad"], h["phi_rad"]][live]
-    eul = np.radians(np.c_[h["source_roll_deg"], h["source_pitch_deg"],
-                           h["source_heading_deg"]])[live]
-    R_nb = euler321_to_R(eul[:, 0], eul[:, 1], eul[:, 2])
-    up_cockpit = np.array([felt_gravity_direction_I(orientation(x)) for x in q])
-    up_aircraft = np.array([felt_gravity_direction_I(aircraft_orientation_BI(r)) for r in R_nb])
+    up_cockpit, up_aircraft = felt_up_while_live(loop)
     # The shaped, tracked reference trails the aircraft by the chain's latency (a sample
     # interval and the jitter margin): the cockpit's "up" must be the aircraft's "up" of some
     # instant within the last 0.1 s (50 ticks). On the fake clock no tick is late, so the bound
@@ -133,5 +123,5 @@ def test_the_pilot_feels_the_aircrafts_up_while_live(flown):
     lag = int(0.1 * RATE_HZ)
     err = np.array([math.degrees(math.acos(min(1.0, float(
         (up_aircraft[k - lag:k + 1] @ up_cockpit[k]).max()))))
-        for k in range(lag, len(live), 5)])
+        for k in range(lag, len(up_cockpit), 5)])
     assert np.percentile(err, 50) < 0.5 and err.max() < 3.0, np.percentile(err, [50, 95, 100])
