@@ -164,6 +164,7 @@ class _DequePlayback:
 @given(st.lists(st.tuples(st.floats(0.002, 0.03), st.integers(0, 3), st.floats(0.9, 1.1)),
                 min_size=5, max_size=40), st.integers(0, 2**31 - 1))
 def test_playback_ring_plays_what_the_deque_played(machine, plan, seed):
+    from spheresim.control.shaping import ReferenceShaper
     from spheresim.runtime.limits import axis_limits
     from spheresim.runtime.live_chain import LiveChain
 
@@ -174,15 +175,18 @@ def test_playback_ring_plays_what_the_deque_played(machine, plan, seed):
     ch._pb[rtcore.PB_CURDT] = 0.015
     ch._pb[rtcore.PB_HAS] = 1.0
     ch._has_cur = True
+    ch.q_target[:] = rng.normal(size=3)
     ref = _DequePlayback(0.015, seg0.copy())
     holds = []
+    twin = ReferenceShaper(axis_limits(machine))  # the hold as the shaper's plain step makes it
 
-    def hold():  # the same hold segment for both (the chain's own would step its shaper)
-        seg = (0.01, rng.normal(size=(3, 3)))
+    def hold():  # a starved queue: one nominal interval towards the last target
+        q0, qd0 = twin.q, twin.qd
+        twin.step(ch.q_target, ch.nominal_dt)
+        seg = (ch.nominal_dt, np.array([q0, qd0, twin.qdd]))
         holds.append(seg)
         return seg
 
-    ch.hold = lambda dt: (holds[-1][0], *holds[-1][1])  # after ref's hold() made one
     t = 0.0
     for dt_seg, n_ticks, speed in plan:
         seg = rng.normal(size=(3, 3))
@@ -236,7 +240,8 @@ def _core_args(loop, kind, path=None, soft=None, t=0.0):
             np.zeros(9), g.params, np.zeros((2, 3)), np.zeros((3, 3)), np.zeros((4, 3)), pb,
             np.full((3, 3), 0.05), np.zeros_like(ch._segs), np.zeros_like(ch._segdt),
             np.zeros((3, 3)), ctl.row, np.zeros_like(ctl.state), np.zeros(3), lim.params,
-            np.zeros_like(lim._counts), np.zeros(3), t]
+            np.zeros_like(lim._counts), np.zeros(3), t, ch.shaper.row, ch.shaper.state.copy(),
+            ch.shaper.tolerance_rad, np.zeros(3, dtype=bool), np.full(3, 0.05), 0.01]
 
 
 @nb.njit
@@ -245,7 +250,8 @@ def _core_n(n, a):
     for k in range(n):
         code = rtcore.tick_core(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9],
                                 a[10], a[11], a[12], a[13], a[14], a[15], a[16], a[17], a[18],
-                                a[19], a[20], a[21], a[22] + 1e-6 * k)
+                                a[19], a[20], a[21], a[22] + 1e-6 * k, a[23], a[24], a[25],
+                                a[26], a[27], a[28])
     return code
 
 
@@ -307,8 +313,12 @@ def test_each_check_hands_the_tick_back_untouched(loop, sup):
         "soft start over": (rtcore.K_ENGAGED, None, soft, soft.duration_s, None),
         "no live target": (rtcore.K_ENGAGED, None, None, 0.5,
                            lambda a: a[11].__setitem__(rtcore.PB_HAS, 0.0)),
-        "queue ran dry": (rtcore.K_ENGAGED, None, None, 0.5,
-                          lambda a: a[11].__setitem__(rtcore.PB_TAU, 0.05)),
+        "queue ran dry, no target to hold": (
+            rtcore.K_ENGAGED, None, None, 0.5,
+            lambda a: (a[11].__setitem__(rtcore.PB_TAU, 0.05), a[27].__setitem__(1, np.nan))),
+        "queue ran dry, no hold interval": (
+            rtcore.K_ENGAGED, None, None, 0.5,
+            lambda a: (a[11].__setitem__(rtcore.PB_TAU, 0.05), a.__setitem__(28, 0.0))),
         "ready: a live reference": (rtcore.K_READY, None, None, 0.5, None),
         "ready: park after the watchdog": (rtcore.K_READY, None, None, 5.0,
                                            lambda a: a[11].__setitem__(rtcore.PB_ARRIVAL,
@@ -336,6 +346,35 @@ def test_each_check_hands_the_tick_back_untouched(loop, sup):
     a = _core_args(loop, rtcore.K_ENGAGED, None, None, t=0.5)
     a[22] = 0.5
     assert rtcore.tick_core(*a) == rtcore.MODE_LIVE
+
+
+def test_a_dry_queue_is_held_in_the_steady_tick_as_the_shaper_steps(loop):
+    """A queue run dry (a late or ended source, a parking after it) is refilled inside the
+    steady tick with the hold the shaper's plain step makes: one nominal interval towards
+    the last target, braking onto it; the reference is that hold's start."""
+    import copy
+
+    a = _core_args(loop, rtcore.K_ENGAGED, None, None, t=0.5)
+    a[22] = 0.5
+    pb = a[11]
+    pb[rtcore.PB_TPREV] = 0.5
+    pb[rtcore.PB_TAU] = 0.02  # the current segment (0.02 s) played through, nothing queued
+    twin = copy.deepcopy(loop.chain.shaper)  # the shaper the tick's row is (its limits)
+    twin.state[:] = a[24]
+    q0, qd0 = twin.q, twin.qd
+    twin.step(a[27], a[28])
+    assert rtcore.tick_core(*a) == rtcore.MODE_LIVE
+    assert pb[rtcore.PB_HOLDS] == 1.0 and pb[rtcore.PB_COUNT] == 0.0
+    assert pb[rtcore.PB_CURDT] == a[28]
+    np.testing.assert_array_equal(a[12], np.array([q0, qd0, twin.qdd]))  # the held segment
+    np.testing.assert_array_equal(a[24], twin.state)  # the shaper stepped once, as the twin
+    np.testing.assert_array_equal(a[15], np.array([q0, qd0, twin.qdd]))  # its start, speed 1
+    # a target that cannot be held: the tick is handed back, nothing queued
+    b = _core_args(loop, rtcore.K_ENGAGED, None, None, t=0.5)
+    b[22], b[11][rtcore.PB_TPREV], b[11][rtcore.PB_TAU] = 0.5, 0.5, 0.02
+    b[27][:] = np.nan
+    assert rtcore.tick_core(*b) == rtcore.TICK_PYTHON
+    assert b[11][rtcore.PB_HOLDS] == 0.0 and b[11][rtcore.PB_COUNT] == 0.0
 
 
 def test_a_non_finite_command_is_handed_back_as_such(loop):
@@ -438,6 +477,22 @@ def test_steady_and_python_ticks_fly_the_same_scripted_run(machine, tmp_path):
     log = read_log(tmp_path / "run0.csv")
     assert list(log["mode"]) == list(h["mode"])
     np.testing.assert_allclose(log["v_inner_V"], h["v_inner_V"], rtol=1e-9, atol=1e-12)
+
+
+def test_a_source_that_ends_is_held_and_parked_in_the_steady_tick(machine):
+    """The source ends (a gap to the end of the run): the watchdog's hold and the parking play
+    a queue that runs dry every nominal interval. The steady tick holds it itself (the
+    playback's one hold law), so it flies every tick but the state changes' own, and the rows
+    equal the Python tick's."""
+    script = dict(gaps=((3.0, 99.0),), duration=7.0)
+    python = _run(machine, False, **script)
+    steady = _run(machine, True, **script)
+    h = _same_runs(python, steady)
+    rep = steady[1]
+    assert {"hold", "parking"} <= set(h["mode"])
+    assert rep.details["live"]["hold_steps"] > 100  # 10 ms each: the hold and the parking
+    python_ticks = rep.ticks - rep.details["steady_ticks"]["total"]
+    assert python_ticks <= 2 * len(rep.transitions), (python_ticks, rep.transitions)
 
 
 def test_a_controller_failure_in_a_steady_tick_is_handled_as_in_the_python_tick(machine):

@@ -38,6 +38,7 @@ import numpy as np
 
 from ..control.shaping import AxisLimits, ReferenceShaper
 from ..cueing import CUEING_MODES
+from ..errors import InputError
 from . import front_ring as fr
 from . import rtcore
 from .log import SOURCE_COLUMNS
@@ -93,7 +94,6 @@ class LiveChain:
         self._segs = np.zeros((_RING, 3, 3))
         self._segdt = np.zeros(_RING)
         self._ref = np.zeros((3, 3))
-        self.hold_steps = 0
         self._resync_asked = 0
 
     @property
@@ -244,20 +244,31 @@ class LiveChain:
         acceleration), valid until the next call: for the tick."""
         if not self.has_target:
             raise RuntimeError("LiveChain.reference before any sample")
-        while rtcore.playback_advance(self._pb, self._cur, self._segs, self._segdt, t,
-                                      self._ref):
-            # starved: hold the last target, braking onto it within the shaping limits
-            self._push(*self.hold(self.nominal_dt))
-            self.hold_steps += 1
+        sh = self.shaper
+        cap = sh.capability_exceeded
+        if cap.shape != (3,) or cap.dtype != np.bool_:  # (ReferenceShaper.step makes a new one)
+            cap = sh.capability_exceeded = np.zeros(3, dtype=bool)
+        # starved: the compiled playback holds the last target, braking onto it within the
+        # shaping limits (the steady tick's same law)
+        if not rtcore.playback_point(self._pb, self._cur, self._segs, self._segdt, sh.row,
+                                     sh.state, sh.tolerance_rad, cap, self.q_target,
+                                     self.nominal_dt, t, self._ref):
+            raise InputError(f"live chain: the playback ran dry and cannot hold the last "
+                             f"target {self.q_target.tolist()} (rad) for {self.nominal_dt!r} s; "
+                             "expected finite angles and a positive interval")
         return self._ref
 
-    def hold(self, dt_s: float) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
-        """A segment of ``dt_s`` (s) towards the last target, held (no new sample: the
-        reference brakes onto it within the shaping limits). Returns ``(dt, q0, qd0, qdd)``."""
+    @property
+    def hold_steps(self) -> int:
+        """Hold segments queued so far (the playback ran dry: a late or ended source)."""
+        return int(self._pb[rtcore.PB_HOLDS])
+
+    def hold_args(self) -> tuple:
+        """The playback's hold for :func:`~.rtcore.tick_core`: the shaper's row, state,
+        tolerance (rad) and flags, the last target (rad) and the hold's length (s)."""
         sh = self.shaper
-        q0, qd0 = sh.q, sh.qd
-        sh.step(self.q_target, dt_s)
-        return dt_s, q0, qd0, sh.qdd
+        return (sh.row, sh.state, sh.tolerance_rad, sh.capability_exceeded, self.q_target,
+                float(self.info[fr.I_NOM]))
 
     def restart_playback_clock(self, t: float) -> None:
         """Make the next :meth:`reference` call advance from ``t`` (after a pause)."""

@@ -476,11 +476,12 @@ class RealTimeLoop:
         sup, ctl = self.supervisor, self.ctl
         gp, gs, greq, gout = self._guard_arrays
         cp, counts = self._limiter_arrays
-        pb, cur, segs, segdt, ref = self.chain.playback_arrays
+        chain = self.chain
+        pb, cur, segs, segdt, ref = chain.playback_arrays
         return rtcore.tick_core(sup.program, sup.home, sup.program_path, sup.program_soft,
                                 sup.trip, fbx, sup.feedback_buffer, gp, gs, greq, gout, pb,
                                 cur, segs, segdt, ref, ctl.row, ctl.state, self._vraw, cp,
-                                counts, self._vfast, t)
+                                counts, self._vfast, t, *chain.hold_args())
 
     def _fast_out(self, t: float, mode: str) -> SupervisorOutput:
         """Bring the supervisor's bookkeeping to where its step would have left it; the
@@ -810,9 +811,11 @@ class RealTimeLoop:
             arrays = [_copy_as(a) for a in (*self._guard_arrays, *self.chain.playback_arrays,
                                             *self._limiter_arrays)]
             gp, gs, greq, gout, pb, cur, segs, segdt, live, cp, counts = arrays
+            srow, sstate, stol, scap, qtgt, hold_dt = self.chain.hold_args()
             rtcore.tick_core(prog, np.zeros(3), hp, sp, sup.trip, np.zeros(9), np.zeros(9), gp,
                              gs, greq, gout, pb, cur, segs, segdt, live, self.ctl.row,
-                             self.ctl.state.copy(), np.zeros(3), cp, counts, np.zeros(3), 0.0)
+                             self.ctl.state.copy(), np.zeros(3), cp, counts, np.zeros(3), 0.0,
+                             srow, sstate.copy(), stol, scap.copy(), qtgt.copy(), hold_dt)
 
     def run(self, duration_s: float | None = None, *, max_end_s: float = 600.0) -> RunReport:
         """Run until ``duration_s`` (s of loop time; None: until ``quit``), then park.

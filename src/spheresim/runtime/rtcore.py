@@ -28,7 +28,7 @@ import numba as nb
 import numpy as np
 
 from ..control.compiled import control_step
-from ..control.shaping import axis_accel, segment_point
+from ..control.shaping import axis_accel, segment_point, shaper_segment
 from ..model.inverse_kinematics import rotation_defects
 from ..model.kernel import rk4_inplace
 from .states import MODES
@@ -40,9 +40,9 @@ MODE_HOLD_HOME, MODE_SOFT, MODE_LIVE, MODE_HOLD = (MODES.index("hold-home"),
 __all__ = ["CHECK_REASONS", "GUARD_FIELDS", "LIMITER_COUNTS", "LIMITER_FIELDS", "PLAYBACK_FIELDS",
            "PROGRAM_FIELDS", "TRAJ_FIELDS", "TRIP_FIELDS", "all_finite", "at_home",
            "command_limit", "euler_defect", "guard_step", "home_path_point", "measured_check",
-           "pack_ruckig", "playback_advance", "sample_checks", "segment_point", "sim_advance",
-           "smoothstep",
-           "soft_blend", "take_feedback", "tick_core", "traj_point", "write_row"]
+           "pack_ruckig", "playback_advance", "playback_point", "sample_checks", "segment_point",
+           "sim_advance", "smoothstep", "soft_blend", "take_feedback", "tick_core", "traj_point",
+           "write_row"]
 
 #: Rows of the reference guard's parameters: rate and acceleration limits, the angle limits
 #: shrunk by the stopping distance, the pass-through tolerances on angle and rate.
@@ -475,13 +475,15 @@ def soft_blend(sp: np.ndarray, t: float, live: np.ndarray, out: np.ndarray) -> N
 #: Fields of the playback's state (:func:`playback_advance`): the time played into the
 #: current segment (s), the loop time of the last call (NaN: none yet), the playback speed, the
 #: current segment's length (s), whether a current segment exists (1.0), the queue's first slot
-#: and length, and the loop time of the last accepted sample (NaN: none).
+#: and length, the loop time of the last accepted sample (NaN: none), and the hold segments
+#: queued so far (:func:`playback_point`).
 PLAYBACK_FIELDS: tuple[str, ...] = ("tau", "t_prev", "speed", "cur_dt", "has_cur", "head",
-                                    "count", "arrival")
+                                    "count", "arrival", "holds")
 _PB = {n: k for k, n in enumerate(PLAYBACK_FIELDS)}
 PB_TAU, PB_TPREV, PB_SPEED, PB_CURDT = _PB["tau"], _PB["t_prev"], _PB["speed"], _PB["cur_dt"]
 PB_HAS, PB_HEAD, PB_COUNT, PB_ARRIVAL = _PB["has_cur"], _PB["head"], _PB["count"], \
     _PB["arrival"]
+PB_HOLDS = _PB["holds"]
 
 
 @nb.njit(cache=True)
@@ -519,6 +521,40 @@ def playback_advance(pb: np.ndarray, cur: np.ndarray, segs: np.ndarray, segdt: n
         pb[PB_COUNT] -= 1.0
     segment_point(cur, pb[PB_TAU], r, out)
     return 0
+
+
+@nb.njit(cache=True)
+def playback_point(pb: np.ndarray, cur: np.ndarray, segs: np.ndarray, segdt: np.ndarray,
+                   srow: np.ndarray, sstate: np.ndarray, tol: float, cap: np.ndarray,
+                   q_target: np.ndarray, hold_dt: float, t: float, out: np.ndarray) -> bool:
+    """:func:`playback_advance` to loop time ``t``, its point into ``out`` (3, 3); a queue run
+    dry is refilled with hold segments of ``hold_dt`` (s) towards the last target ``q_target``
+    (rad): the shaper (row ``srow``, state ``sstate``, :func:`~spheresim.control.shaping.
+    shaper_segment` with tolerance ``tol`` and flags ``cap``) brakes onto it within the shaping
+    limits, as it would for a sample that repeats the last one. Each counts in
+    ``pb[PB_HOLDS]``.
+
+    The one law of the hold, for the steady tick and the Python tick alike: before, only the
+    Python tick could hold, so every nominal interval after a source ended (a parking, a
+    watchdog's hold) fell back from the steady tick to the Python one.
+
+    Returns
+    -------
+    bool
+        False if the queue ran dry and the hold cannot be made (``q_target`` or ``hold_dt`` not
+        finite, ``hold_dt <= 0``): nothing is written to ``out``, and the call stays
+        idempotent in ``t``.
+    """
+    while playback_advance(pb, cur, segs, segdt, t, out) != 0:
+        if not (math.isfinite(hold_dt) and hold_dt > 0.0):
+            return False
+        k = int(pb[PB_HEAD])  # the queue is empty: its next slot is its head
+        if not shaper_segment(srow, sstate, q_target, hold_dt, tol, segs[k], cap):
+            return False
+        segdt[k] = hold_dt
+        pb[PB_COUNT] = 1.0
+        pb[PB_HOLDS] += 1.0
+    return True
 
 
 @nb.njit(cache=True)
@@ -561,7 +597,9 @@ def tick_core(prog: np.ndarray, home: np.ndarray, hp: np.ndarray, sp: np.ndarray
               gs: np.ndarray, req: np.ndarray, gout: np.ndarray, pb: np.ndarray,
               cur: np.ndarray, segs: np.ndarray, segdt: np.ndarray, live: np.ndarray,
               crow: np.ndarray, cstate: np.ndarray, vraw: np.ndarray, cp: np.ndarray,
-              counts: np.ndarray, v: np.ndarray, t: float) -> int:
+              counts: np.ndarray, v: np.ndarray, t: float, srow: np.ndarray,
+              sstate: np.ndarray, stol: float, scap: np.ndarray, qtgt: np.ndarray,
+              hold_dt: float) -> int:
     """One steady tick of the supervisor, the reference, the controller and the limiter.
 
     It does what the Python tick (:meth:`~.supervisor.Supervisor.step`, the chain's playback,
@@ -570,8 +608,9 @@ def tick_core(prog: np.ndarray, home: np.ndarray, hp: np.ndarray, sp: np.ndarray
     buffers, and hands the tick back (returns :data:`TICK_PYTHON`) wherever the supervisor
     would do anything else: feedback not finite, any measured check failing, a path's end,
     a live reference in ``ready``, the watchdog's hold or park, the end of a soft start, a
-    playback queue run dry. The caller checks for e-stops, commands and samples before, and
-    for an e-stop again before the command goes to the drive.
+    playback queue run dry that cannot be held (:func:`playback_point`). The caller checks
+    for e-stops, commands and samples before, and for an e-stop again before the command goes
+    to the drive.
 
     Parameters
     ----------
@@ -595,6 +634,9 @@ def tick_core(prog: np.ndarray, home: np.ndarray, hp: np.ndarray, sp: np.ndarray
         The command limiter (:func:`command_limit`) and the command to send.
     t : float
         Loop time (s).
+    srow, sstate, stol, scap, qtgt, hold_dt
+        The live chain's shaper (row, state, tolerance in rad, flags), its last target (rad)
+        and the hold segment's length (s): the playback's hold (:func:`playback_point`).
 
     Returns
     -------
@@ -635,7 +677,8 @@ def tick_core(prog: np.ndarray, home: np.ndarray, hp: np.ndarray, sp: np.ndarray
     elif kind != K_PARKED:
         return TICK_PYTHON
     if has:  # the Python tick plays the chain back whenever it has a target, in every state
-        if playback_advance(pb, cur, segs, segdt, t, live) != 0:
+        if not playback_point(pb, cur, segs, segdt, srow, sstate, stol, scap, qtgt, hold_dt, t,
+                              live):
             return TICK_PYTHON
     if kind == K_PATH:
         home_path_point(hp, t, req)
