@@ -495,6 +495,51 @@ def test_a_source_that_ends_is_held_and_parked_in_the_steady_tick(machine):
     assert python_ticks <= 2 * len(rep.transitions), (python_ticks, rep.transitions)
 
 
+def test_paths_are_planned_after_the_tick_that_asks_for_them(machine, monkeypatch):
+    """Homing and parking paths (ruckig, 0.3-0.7 ms) are planned after the command of the
+    tick that asks for them, in the period's slack, never inside a tick; that tick's reference
+    is the path's start, and the path is planned from that tick's time."""
+    from spheresim.runtime import supervisor as supmod
+
+    inside, planned = [False], []
+    real = supmod.HomePath
+
+    def spy(t0, *a, **kw):
+        path = real(t0, *a, **kw)
+        planned.append((t0, inside[0], path))
+        return path
+
+    monkeypatch.setattr(supmod, "HomePath", spy)
+    src = _Script(_trace(6.0))
+    loop = RealTimeLoop(src, machine, clock=FakeClock(1e-3), keyboard=False, record=True,
+                        supervisor_config=FAST)
+    src.loop = loop
+    tick = loop._tick
+
+    def flagged(t):
+        inside[0] = True
+        try:
+            tick(t)
+        finally:
+            inside[0] = False
+
+    loop._tick = flagged
+    rep = loop.run(3.0)
+    assert rep.final_state == "parked"
+    asked = [tr[0] for tr in rep.transitions if tr[2] in ("homing", "parking")]
+    assert [p[0] for p in planned] == asked and len(asked) == 2
+    assert not any(p[1] for p in planned)
+    h = loop.history()
+    k = int(np.flatnonzero(h["state"] == "parking")[0])  # the tick that asked for parking
+    assert h["t_s"][k] == planned[1][0]
+    # its reference: the planned path's own point at its start (what the old tick flew)
+    want = planned[1][2].evaluate(planned[1][0])
+    got = [np.array([h[f"{ax}_{c}"][k] for ax in ("theta", "psi", "phi")])
+           for c in ("ref_rad", "dot_ref_rad_s", "ddot_ref_rad_s2")]
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_allclose(g, w, rtol=0, atol=1e-12)
+
+
 def test_a_controller_failure_in_a_steady_tick_is_handled_as_in_the_python_tick(machine):
     def poison(loop):  # the controller's row (its gains) NaN from now on
         loop.ctl.row[:] = np.nan

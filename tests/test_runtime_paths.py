@@ -188,12 +188,13 @@ def fly_then_park(machine, chain, t_park, t_max, h=1e-3):
         if park_state is None and t >= t_park:
             sup.park("test")
         out = sup.step(t, fb, chain, chain.reference(t) if sup.state == "engaged" else None)
-        if park_state is None and sup.state in ("parking", "parked"):
-            park_state = (t, sup._path)
         v = np.zeros(3)
         if out.active:
             v = ctl.step(t, sup.feedback_state, Reference(out.q, out.qd, out.qdd), h)
         drive.write(sup.limit_command(v, out))
+        sup.plan_pending()  # as the real-time loop does, after the tick's command
+        if park_state is None and sup.state in ("parking", "parked"):
+            park_state = (t, sup._path)
         rows.append((t, sup.state, out.qd.copy(), out.qdd.copy(), drive.x.copy()))
         if sup.state in ("parked", "estop"):
             break
@@ -283,6 +284,14 @@ def test_a_failed_plan_estops_with_its_reason(machine):
     sup.start("test")
     drive.tick(0.0)
     out = sup.step(0.0, drive.read())
+    # the tick that asks for the path holds the measured state (the path's start); the plan,
+    # made after its command (the loop's slack) or at the next step, fails: an e-stop
+    assert sup.state == "homing" and out.active
+    np.testing.assert_array_equal(out.q, [1.0, 0.0, 0.0])
+    np.testing.assert_array_equal(out.qd, 0.0)
+    np.testing.assert_array_equal(out.qdd, 0.0)
+    drive.tick(1e-3)
+    out = sup.step(1e-3, drive.read())
     assert sup.state == "estop" and not out.active
     assert sup.estop_reason.startswith("motion plan failed:")
     assert "no multiple of 2 pi" in sup.estop_reason

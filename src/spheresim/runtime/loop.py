@@ -564,9 +564,14 @@ class RealTimeLoop:
             self._block_error(t, "live chain", exc)
 
     def _intake(self, t: float) -> None:
-        """After the tick's command (within the period, outside ``tick_us``), every
-        ``_PUMP_EVERY`` ticks: the front-end worker's events and statistics, and whether it
-        is still there (a dead one is reported once; no more records: the watchdog parks)."""
+        """After the tick's command (within the period, outside ``tick_us``): a homing or
+        parking path the tick asked for (:meth:`~.supervisor.Supervisor.plan_pending`, most of
+        a tick's time), and every ``_PUMP_EVERY`` ticks the front-end worker's events and
+        statistics, and whether it is still there (a dead one is reported once; no more
+        records: the watchdog parks)."""
+        sup = self.supervisor
+        if sup._path_asked is not None:
+            sup.plan_pending()
         w = self._worker
         if w is None:
             return

@@ -314,6 +314,9 @@ class Supervisor:
         self._estop_flag = threading.Event()
         self._estop_pending: deque = deque()
         self._path: HomePath | None = None
+        #: The path asked for and not planned yet: (t0, q, qd, qdd) (:meth:`plan_pending`).
+        self._path_asked: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._program_chain = None  # the chain of the last step (for plan_pending's program)
         self._soft: SoftStart | None = None
         self._epoch = -1
         #: The chain's epoch when the engaging resynchronisation was asked for (None: not asked).
@@ -447,6 +450,7 @@ class Supervisor:
         self.estop_reason = reason
         self.transition("estop", t, reason)
         self._path = self._soft = None
+        self._path_asked = None
 
     # -- commands ----------------------------------------------------------------------------------
     def _command(self, t: float, cmd: str, reason: str) -> None:
@@ -524,18 +528,38 @@ class Supervisor:
         self._new_path(t, q, qd, qdd)
 
     def _new_path(self, t: float, q, qd, qdd) -> None:
-        """Plan homing/parking from ``(q, qd, qdd)``; a plan that fails is an e-stop."""
+        """Ask for a homing/parking path from ``(q, qd, qdd)`` at ``t`` (planned by
+        :meth:`plan_pending`). Until it is planned the reference is its start state, which is
+        where a path from it is at ``t``."""
         lim = self.limits
         # The start state within the hard limits (the guard's output always is; the measured
         # rate is clipped by the callers): what the path starts from is what the guard passes.
         qdd = np.clip(np.asarray(qdd, dtype=float), -lim.accel_rad_s2, lim.accel_rad_s2)
+        self._path = None
+        self._path_asked = (t, np.array(q, dtype=float), np.array(qd, dtype=float), qdd)
+
+    def plan_pending(self) -> None:
+        """Plan the path asked for by the last step, if any; a plan that fails is an e-stop.
+
+        Why not in the step that asks: planning (:class:`~.paths.HomePath`, two ruckig plans
+        and their packing) takes 0.3-0.7 ms here, most of a 1-kHz tick. The tick that asks
+        needs only the path's start (its own reference); the real-time loop calls this after
+        that tick's command has gone to the drive, in the period's slack, and the next step
+        calls it first if nobody has. So the path is the one the asking tick would have
+        planned, from the same state and time, and a failed plan e-stops one tick later at
+        most, the drive having been sent the reference's own continuation meanwhile."""
+        asked = self._path_asked
+        if asked is None:
+            return
+        self._path_asked = None
+        t, q, qd, qdd = asked
+        lim = self.limits
         try:
             path = HomePath(t, q, qd, qdd, brake=self.brake_limits, move=self.home_limits,
                             angle_min_rad=lim.angle_min_rad, angle_max_rad=lim.angle_max_rad)
         except PlanError as exc:
             self._path = None
-            self._event("plan_failed", frm=[float(x) for x in np.asarray(q, float)],
-                        rate=[float(x) for x in np.asarray(qd, float)],
+            self._event("plan_failed", frm=[float(x) for x in q], rate=[float(x) for x in qd],
                         accel=[float(x) for x in qdd], error=str(exc)[:300])
             self._do_estop(t, f"motion plan failed: {exc}"[:300])
             return
@@ -544,6 +568,16 @@ class Supervisor:
         self._event("path", frm=[float(x) for x in q], stop=[float(x) for x in path.stop],
                     to=[float(x) for x in self.home], brake_s=round(path.brake_s, 4),
                     duration_s=round(path.duration_s, 4))
+        self._set_program(self._program_chain)  # the steady tick may fly it from the next tick
+
+    def _path_point(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The homing/parking reference at ``t``: the path's, or the start of the one asked for
+        (:meth:`_new_path`)."""
+        if self._path_asked is not None:
+            _, q, qd, qdd = self._path_asked
+            return q.copy(), qd.copy(), qdd.copy()
+        assert self._path is not None, "a path state with neither a path nor one asked for"
+        return self._path.evaluate(t)
 
     def _at_home(self) -> bool:
         c = self.config
@@ -647,6 +681,8 @@ class Supervisor:
             The live reference of this tick (``chain.reference(t)``), if any.
         """
         self.program[rtcore.PR_KIND] = rtcore.K_NONE
+        self._program_chain = chain
+        self.plan_pending()  # (the loop normally has, after the last tick's command)
         out = self._step(t, fb, chain, live)
         self._set_program(chain)
         return out
@@ -717,22 +753,25 @@ class Supervisor:
         c = self.config
         mode = st
         if st == "homing" or st == "parking":
-            if self._path is None:  # pragma: no cover - a failed plan e-stops at once
-                self._do_estop(t, "no path to follow")
+            path = self._path
+            if path is None and self._path_asked is None:  # pragma: no cover - a failed
+                self._do_estop(t, "no path to follow")  # plan e-stops at once
                 return self._off()
-            desired = self._path.evaluate(t)
-            if self._path.done(t) and self._at_home():
+            desired = self._path_point(t)
+            if path is None:  # asked for in this tick (a command): planned after it
+                pass
+            elif path.done(t) and self._at_home():
                 self.transition("ready" if st == "homing" else "parked", t, "home reached")
                 desired = (self.home.copy(), np.zeros(3), np.zeros(3))
                 mode = "hold-home"
-            elif t > self._path.t_end + c.settle_timeout_s:
+            elif t > path.t_end + c.settle_timeout_s:
                 if st == "homing":
                     self.fault(t, "homing did not reach home in time")
                 else:
                     self._do_estop(t, "parking did not reach home in time")
                 if self.state == "estop":
                     return self._off()
-                desired = self._path.evaluate(t) if self._path else desired
+                desired = self._path_point(t)
         elif st in ("ready", "parked"):
             desired = (self.home.copy(), np.zeros(3), np.zeros(3))
             mode = "hold-home"
@@ -769,9 +808,9 @@ class Supervisor:
                     self._start_parking(t, f"watchdog: no live reference for "
                                            f"{c.watchdog_s + c.park_after_s:g} s",
                                         from_measured=False)
-                    if self._path is None:  # the plan failed: e-stop
+                    if self.state == "estop":
                         return self._off()
-                    desired = self._path.evaluate(t)
+                    desired = self._path_point(t)
                     mode = "parking"
         elif st == "engaged":
             age = chain.age(t) if chain is not None else math.inf
@@ -780,9 +819,9 @@ class Supervisor:
             if age > c.watchdog_s + c.park_after_s:
                 self._start_parking(t, f"watchdog: no valid sample for {age:.3f} s",
                                     from_measured=False)
-                if self._path is None:  # the plan failed: e-stop
+                if self.state == "estop":
                     return self._off()
-                desired = self._path.evaluate(t)
+                desired = self._path_point(t)
                 mode = "parking"
             else:
                 if age > c.watchdog_s and not self._holding:
