@@ -87,7 +87,7 @@ def assert_safe(loop, report):
 # --------------------------------------------------------------------------------------------
 def test_jsbsim_aileron_roll_on_the_fake_clock(machine, roll_trace):
     loop = RealTimeLoop(PacedTraceSource(roll_trace), machine, clock=FakeClock(1e-3),
-                        keyboard=False, record=True)  # defaults: computed torque, attitude
+                        keyboard=False, record=True, cueing="attitude")  # shows the attitude
     rep = loop.run(8.0)
     h = assert_safe(loop, rep)
     out = rep.to_json()
@@ -122,7 +122,7 @@ def test_csv_replay_on_the_fake_clock(machine, tmp_path):
         for t, (r, p, hd) in zip(tr.t_s, eul):
             fh.write(f"{t:.4f},{r:.9f},{p:.9f},{hd:.9f}\n")
     src = PacedTraceSource(collect(CSVSource(path)))
-    loop = make_loop(src, machine)
+    loop = make_loop(src, machine, cueing="attitude")  # the rings show the file's attitude
     rep = loop.run(src.duration_s)
     h = assert_safe(loop, rep)
     assert rep.final_state == "parked"

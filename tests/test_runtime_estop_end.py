@@ -11,6 +11,9 @@ import pytest
 from spheresim.runtime import FakeClock, PacedTraceSource, RealTimeLoop, SimDrive, SupervisorConfig
 from spheresim.sources import CSVSource, collect
 
+#: The cockpit shows the roll's attitude, so the inner ring turns fast when the e-stop comes.
+ATTITUDE = "attitude"
+
 
 @pytest.fixture(scope="module")
 def roll(tmp_path_factory):
@@ -41,7 +44,8 @@ class EstopAt:
 def test_an_estop_at_the_end_of_the_run_is_watched_to_standstill(machine, roll, tmp_path):
     src = EstopAt(roll, 2.6)
     log = tmp_path / "run.csv"
-    loop = RealTimeLoop(src, machine, clock=FakeClock(1e-3), keyboard=False, record=True,
+    loop = RealTimeLoop(src, machine, clock=FakeClock(1e-3), keyboard=False,
+                        cueing=ATTITUDE, record=True,
                         log_path=log)
     src.loop = loop
     rep = loop.run(2.6)  # the run ends as the e-stop comes, the inner ring turning at ~2 rad/s
@@ -82,6 +86,7 @@ def test_without_feedback_standstill_is_reported_not_confirmed(machine, roll):
 
     cfg = SupervisorConfig(standstill_timeout_s=0.5)
     loop = RealTimeLoop(PacedTraceSource(roll), machine, clock=FakeClock(1e-3), keyboard=False,
+                        cueing=ATTITUDE,
                         record=True, drive=Mute(machine), supervisor_config=cfg)
     rep = loop.run(3.0)
     assert rep.final_state == "estop" and "feedback" in rep.details["estop_reason"]
@@ -92,13 +97,15 @@ def test_without_feedback_standstill_is_reported_not_confirmed(machine, roll):
 
 
 def test_a_parked_run_needs_no_watch(machine, roll):
-    loop = RealTimeLoop(PacedTraceSource(roll), machine, clock=FakeClock(1e-3), keyboard=False)
+    loop = RealTimeLoop(PacedTraceSource(roll), machine, clock=FakeClock(1e-3), keyboard=False,
+                        cueing=ATTITUDE)
     rep = loop.run(0.5)
     assert rep.final_state == "parked" and "standstill" not in rep.details
 
 
 def test_a_supervisor_failure_is_watched_to_standstill_too(machine, roll):
     loop = RealTimeLoop(PacedTraceSource(roll), machine, clock=FakeClock(1e-3), keyboard=False,
+                        cueing=ATTITUDE,
                         record=True)
     orig = loop.supervisor.step
 

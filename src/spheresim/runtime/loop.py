@@ -17,8 +17,9 @@ Each tick, in this order:
    drive gets them (or its brake when the supervisor is not driving, e.g. in e-stop) — steps
    3-4 in the supervisor's steady states as one compiled call (:func:`~.rtcore.tick_core`);
    ``tick_us`` ends here;
-5. the intake (``intake_us``): every 10 ticks, the front-end worker's events and statistics
-   (a pipe, outside ``tick_us``) and whether it is alive;
+5. the intake (``intake_us``, outside ``tick_us``): a homing or parking path the tick asked
+   for (:meth:`~.supervisor.Supervisor.plan_pending`, most of a tick's time), and every 10
+   ticks the front-end worker's events and statistics (a pipe) and whether it is alive;
 6. the log row is written into the log's preallocated ring (:func:`~.rtcore.write_row`) and
    sent with the events every 10 ms.
 
@@ -57,6 +58,7 @@ import numpy as np
 from ..control.base import Reference
 from ..control.compiled import CompiledController, ControllerBlock
 from ..control.factory import CONTROLLERS, make_controller
+from ..cueing import DEFAULT_CUEING
 from ..errors import InputError
 from ..model.machine import Machine, load_machine
 from . import front_ring as fr
@@ -173,7 +175,8 @@ class RealTimeLoop:
     drive : Drive, optional
         Default: a :class:`~.drives.SimDrive` of the machine at rest at home.
     cueing : str
-        ``"attitude"`` or ``"specific-force"``.
+        A cueing mode (:data:`spheresim.cueing.CUEING_MODES`); default the project's default
+        (:data:`~spheresim.cueing.DEFAULT_CUEING`, as ``spheresim run``).
     controller : str
         One of :data:`spheresim.control.factory.CONTROLLERS`.
     rate_hz : float
@@ -238,7 +241,7 @@ class RealTimeLoop:
     """
 
     def __init__(self, source: Any, machine: Machine | str, *, drive: Drive | None = None,
-                 cueing: str = "attitude", controller: str = "computed-torque",
+                 cueing: str = DEFAULT_CUEING, controller: str = "computed-torque",
                  rate_hz: float = 1000.0, clock=None, watchdog_s: float = 0.1,
                  park_after_s: float = 2.0, log_path: str | Path | None = None,
                  supervisor_config: SupervisorConfig | None = None,
