@@ -293,3 +293,65 @@ def test_a_stalled_worker_leads_to_a_hold_then_the_watchdogs_park(long_trace):
     reasons = [tr[3] for tr in report.transitions if tr[1] == "engaged"]
     assert reasons and reasons[0].startswith("watchdog: no valid sample")
     assert report.details["live"]["hold_steps"] > 0  # it held the last target first
+
+
+def _send_flightgear(port: int, directory: str, seconds: float, go) -> None:
+    """(A process of its own: no interpreter lock shared with the loop.) JSBSim's F-16 with
+    its real FLIGHTGEAR output to 127.0.0.1:``port``, trimmed, then stepped at about real time
+    (120 Hz, its writer sending 60 Hz) for ``seconds`` once ``go`` is set."""
+    from pathlib import Path
+
+    from fg_jsbsim import f16_with_flightgear_output
+
+    fdm = f16_with_flightgear_output(port, Path(directory))
+    fdm["simulation/do_simple_trim"] = 1
+    go.wait(120.0)
+    t0, k = time.monotonic(), 0
+    while k < 120 * seconds:
+        if k / 120.0 <= time.monotonic() - t0:
+            fdm.run()
+            k += 1
+        else:
+            time.sleep(1e-3)
+
+
+def test_a_udp_source_of_the_cli_is_bound_and_flown_in_the_worker(tmp_path):
+    """The CLI's path for a UDP source (``build_source``: the spec checked by opening it here,
+    then a SourceFactory that binds the socket in the worker's process): JSBSim's real
+    FLIGHTGEAR datagrams reach the worker's socket, the loop engages on them, flies them live
+    and parks. Real clock; the outcome, not the timing, is asserted."""
+    import multiprocessing as mp
+    import socket
+
+    from spheresim.runtime import SupervisorConfig
+    from spheresim.runtime.cli_run import build_source
+    from spheresim.runtime.clock import MonotonicClock
+    from spheresim.runtime.front_worker import SourceFactory
+    from spheresim.runtime.loop import RealTimeLoop
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # a free port, then let go
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    src, duration = build_source(f"fgnative://127.0.0.1:{port}")
+    assert isinstance(src, SourceFactory) and duration is None
+    ctx = mp.get_context("spawn")
+    go = ctx.Event()
+    sender = ctx.Process(target=_send_flightgear, args=(port, str(tmp_path), 6.0, go),
+                         daemon=True)
+    sender.start()
+    cfg = SupervisorConfig(soft_start_s=0.5, home_rate_fraction=1.0, home_accel_fraction=0.5)
+    loop = RealTimeLoop(src, "as-built", rate_hz=250.0, clock=MonotonicClock(4e-3, spin_s=4e-3),
+                        keyboard=False, realtime_tweaks=False, front_worker=True,
+                        supervisor_config=cfg, record=True)
+    try:
+        go.set()
+        report = loop.run(3.0, max_end_s=60.0)
+    finally:
+        sender.join(30.0)
+        if sender.is_alive():
+            sender.kill()
+    assert report.details["front_half"] == "worker"
+    assert report.packets["received"] > 30 and report.packets["accepted"] > 30
+    states = [tr[2] for tr in report.transitions]
+    assert "engaged" in states and report.final_state == "parked"
+    assert "live" in set(loop.history()["mode"])
