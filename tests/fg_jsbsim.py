@@ -10,14 +10,19 @@ from spheresim.model.kinematics import orientation
 from spheresim.sources.base import euler321_to_R
 
 
-def f16_with_flightgear_output(port: int, tmp_path) -> jsbsim.FGFDMExec:
+def f16_with_flightgear_output(port: int, tmp_path, *,
+                               time_resolution_s: float | None = None) -> jsbsim.FGFDMExec:
     """The FDM, initialised (``run_ic`` done: its writer has sent one frame at the initial
-    condition) but not yet trimmed: set ``simulation/do_simple_trim`` to trim it."""
-    directive = tmp_path / "fg_out.xml"
+    condition) but not yet trimmed: set ``simulation/do_simple_trim`` to trim it.
+    ``time_resolution_s``: the datagrams carry the simulation time at that resolution (s; the
+    directive's ``<time>`` element), else none."""
+    time_el = "" if time_resolution_s is None else \
+        f'  <time type="simulation" resolution="{time_resolution_s:g}"/>\n'
+    directive = tmp_path / f"fg_out_{port}.xml"
     directive.write_text(
         '<?xml version="1.0"?>\n'
         f'<output type="FLIGHTGEAR" name="127.0.0.1" port="{port}" protocol="UDP" '
-        'rate="60"/>\n', encoding="utf-8")
+        f'rate="60">\n{time_el}</output>\n', encoding="utf-8")
     fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
     fdm.set_debug_level(0)
     assert fdm.set_output_directive(str(directive))

@@ -21,6 +21,7 @@ import time
 
 import numpy as np
 import pytest
+from fg_jsbsim import f16_with_flightgear_output
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -235,8 +236,6 @@ class RecordingTransport:
 
 def fly_jsbsim_to_listener(tmp_path, version: int, sim_time: bool):
     """Fly a trimmed F-16 through a roll and a pull; return per-packet (sample, raw, JSBSim ref)."""
-    import jsbsim
-
     res = 0.001
     tr = RecordingTransport(UDPTransport("127.0.0.1", 0))
     src = FGNativeSource(
@@ -245,24 +244,8 @@ def fly_jsbsim_to_listener(tmp_path, version: int, sim_time: bool):
         time_resolution_s=res if sim_time else None,
         timestamp="packet" if sim_time else "arrival",
     )
-    port = src.local_address[1]
-    time_el = '  <time type="simulation" resolution="0.001"/>\n' if sim_time else ""
-    directive = tmp_path / f"fg_out_{version}_{int(sim_time)}.xml"
-    directive.write_text(
-        '<?xml version="1.0"?>\n'
-        f'<output type="FLIGHTGEAR" name="127.0.0.1" port="{port}" protocol="UDP" rate="60">\n'
-        f"{time_el}</output>\n",
-        encoding="utf-8",
-    )
-    fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
-    fdm.set_debug_level(0)
-    assert fdm.set_output_directive(str(directive))  # must come before load_model
-    assert fdm.load_model("f16")
-    fdm.set_dt(1.0 / 120.0)
-    fdm["ic/h-sl-ft"] = 10000.0
-    fdm["ic/vt-fps"] = 600.0
-    assert fdm.run_ic()
-    fdm["propulsion/set-running"] = -1
+    fdm = f16_with_flightgear_output(src.local_address[1], tmp_path,
+                                     time_resolution_s=res if sim_time else None)
     fdm["simulation/do_simple_trim"] = 1
     src.poll(0.0)  # packets sent during the initialisation
     tr.raw.clear()
