@@ -952,20 +952,18 @@ class RealTimeLoop:
             t = 0.0
             while True:
                 try:
+                    # (A bug in this module stops driving and the run goes on; Ctrl-C, not an
+                    # Exception, reaches the handler below.)
                     c0 = time.perf_counter_ns()
                     try:
                         self._tick(t)
-                    except KeyboardInterrupt:
-                        raise
-                    except Exception as exc:  # a bug in this module: stop driving, go on
+                    except Exception as exc:
                         self._last_resort(t, exc)
                     c1 = time.perf_counter_ns()
                     tick_us = (c1 - c0) * 1e-3
                     try:
                         self._intake(t)
-                    except KeyboardInterrupt:
-                        raise
-                    except Exception as exc:  # a bug in this module: stop driving, go on
+                    except Exception as exc:
                         self._last_resort(t, exc)
                     intake_us = (time.perf_counter_ns() - c1) * 1e-3
                     intake_hist[min(int(intake_us), _HIST_BINS - 1)] += 1
