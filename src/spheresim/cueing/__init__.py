@@ -1,6 +1,6 @@
 """Motion cueing: from the aircraft's motion to a target orientation of the cockpit.
 
-Four modes, each a small stateful block with ``reset(sample)`` and ``step(sample, dt) ->
+Five modes, each a small stateful block with ``reset(sample)`` and ``step(sample, dt) ->
 CueTarget`` (the same in batch, in a paced real-time loop and in tests):
 
 - :class:`PerceptualCueing` (``--cueing perceptual``, the default for flight training): the
@@ -12,6 +12,9 @@ CueTarget`` (the same in batch, in a paced real-time loop and in tests):
 - :class:`MpcCueing` (``--cueing mpc``): model-predictive, a QP (OSQP) per sample minimises
   the perceived-motion error over a horizon within the machine's limits
   (:mod:`spheresim.cueing.mpc`).
+- :class:`OptimalCueing` (``--cueing optimal``): LQ-optimal, a linear time-invariant filter
+  from the aircraft's motion to the cockpit's, designed once by a Riccati equation with the
+  vestibular model in the loop (:mod:`spheresim.cueing.optimal`).
 - :class:`SpecificForceCueing` (the specific-force mode): tilt coordination of the felt
   gravity with the low-passed specific force plus high-passed onset rotations
   (:mod:`spheresim.cueing.washout`); needs the aircraft's specific force.
@@ -28,10 +31,12 @@ from .attitude import (
     felt_gravity_direction_I,
 )
 from .mpc import MpcCueing
+from .optimal import OptimalCueing
 from .params import (
     AttitudeParams,
     CueingParams,
     MpcParams,
+    OptimalParams,
     PerceptualParams,
     SpecificForceParams,
     load_cueing_params,
@@ -40,7 +45,8 @@ from .perceptual import PerceptualCueing
 from .washout import SpecificForceCueing
 
 #: The cueing modes (``--cueing``); the first is the default.
-CUEING_MODES: tuple[str, ...] = ("perceptual", "attitude", "specific-force", "mpc")
+CUEING_MODES: tuple[str, ...] = ("perceptual", "attitude", "specific-force", "mpc",
+                                   "optimal")
 #: The default cueing mode (flight training).
 DEFAULT_CUEING: str = CUEING_MODES[0]
 
@@ -50,7 +56,7 @@ def make_cueing(mode: str, params_path=None, *, limits=None):
     ``params_path`` (a TOML file, or a :class:`CueingParams`; None: the defaults).
 
     ``limits`` (:class:`~spheresim.control.shaping.AxisLimits` of the machine) is used by the
-    perceptual and mpc modes to keep the cockpit's motion within the rings' rate and
+    perceptual, mpc and optimal modes to keep the cockpit's motion within the rings' rate and
     acceleration limits; without them those modes leave the limits to the reference shaper.
     """
     from ..errors import InputError
@@ -65,6 +71,8 @@ def make_cueing(mode: str, params_path=None, *, limits=None):
         return SpecificForceCueing(params)
     if mode == "mpc":
         return MpcCueing(params, limits=limits)
+    if mode == "optimal":
+        return OptimalCueing(params, limits=limits)
     raise InputError(f"cueing {mode!r} is unknown; expected one of {', '.join(CUEING_MODES)}")
 
 
@@ -77,6 +85,8 @@ __all__ = [
     "CueingParams",
     "MpcCueing",
     "MpcParams",
+    "OptimalCueing",
+    "OptimalParams",
     "PerceptualCueing",
     "PerceptualParams",
     "SpecificForceCueing",

@@ -16,7 +16,7 @@ from typing import Any, TypeVar
 
 from ..errors import InputError
 
-__all__ = ["AttitudeParams", "CueingParams", "MpcParams", "PerceptualParams",
+__all__ = ["AttitudeParams", "CueingParams", "MpcParams", "OptimalParams", "PerceptualParams",
            "SpecificForceParams", "load_cueing_params"]
 
 
@@ -155,6 +155,41 @@ class MpcParams:
 
 
 @dataclass(frozen=True)
+class OptimalParams:
+    """LQ-optimal mode (see ``defaults.toml`` and :mod:`spheresim.cueing.optimal`).
+
+    Attributes
+    ----------
+    rotation_error_scale_deg_s : float
+        Perceived angular-velocity error (deg/s) of unit cost.
+    sf_direction_error_scale_deg : float
+        Perceived felt-force direction error (deg, at 1 g or more) of unit cost.
+    cockpit_rate_scale_deg_s : float
+        Cockpit rate about a tilt axis (deg/s) of unit cost (effort).
+    tilt_scale_deg : float
+        Cockpit tilt from upright (deg) of unit cost (its return).
+    rate_correlation_time_s : float
+        Correlation time of the aircraft's rates, modelled as first-order Gauss-Markov, s.
+    sf_correlation_time_s : float
+        Correlation time of the aircraft's force-direction tilt, likewise, s.
+    normalisation_prior_s : float
+        Weight, in seconds of flight, of the scales as the prior of the causal estimate of a
+        still cockpit's errors (the metric's denominators); very long: fixed weights, s.
+    gravity_m_s2 : float
+        Gravity, m/s² (weight of the force; the specific force of a sample that has none).
+    """
+
+    rotation_error_scale_deg_s: float = 3.0
+    sf_direction_error_scale_deg: float = 5.0
+    cockpit_rate_scale_deg_s: float = 1000.0
+    tilt_scale_deg: float = 1000.0
+    rate_correlation_time_s: float = 1.0
+    sf_correlation_time_s: float = 0.3
+    normalisation_prior_s: float = 2.0
+    gravity_m_s2: float = 9.80665
+
+
+@dataclass(frozen=True)
 class CueingParams:
     """All motion-cueing parameters: one table per mode."""
 
@@ -162,6 +197,7 @@ class CueingParams:
     specific_force: SpecificForceParams = SpecificForceParams()
     perceptual: PerceptualParams = PerceptualParams()
     mpc: MpcParams = MpcParams()
+    optimal: OptimalParams = OptimalParams()
 
 
 _T = TypeVar("_T")
@@ -222,9 +258,19 @@ _RULES: dict[str, dict[str, tuple[str, str]]] = {
         "gravity_m_s2": ("positive", "a positive number (m/s^2)"),
         "solver_max_iter": ("iterations", "an integer from 1 to 100000"),
     },
+    "optimal": {
+        "rotation_error_scale_deg_s": ("positive", "a positive number (deg/s)"),
+        "sf_direction_error_scale_deg": ("positive", "a positive number (deg)"),
+        "cockpit_rate_scale_deg_s": ("positive", "a positive number (deg/s)"),
+        "tilt_scale_deg": ("positive", "a positive number (deg)"),
+        "rate_correlation_time_s": ("positive", "a positive number (s)"),
+        "sf_correlation_time_s": ("positive", "a positive number (s)"),
+        "normalisation_prior_s": ("positive", "a positive number (s)"),
+        "gravity_m_s2": ("positive", "a positive number (m/s^2)"),
+    },
 }
 _CLASSES = {"attitude": AttitudeParams, "specific_force": SpecificForceParams,
-            "perceptual": PerceptualParams, "mpc": MpcParams}
+            "perceptual": PerceptualParams, "mpc": MpcParams, "optimal": OptimalParams}
 #: Ranges of the integer kinds (a horizon beyond 200 steps could not be solved in real time).
 _INT_RANGES = {"count": (1, 200), "iterations": (1, 100_000)}
 
