@@ -100,7 +100,8 @@ __all__ = ["AxisDesign", "OptimalCueing", "axis_design", "gain_schedule", "tilt_
 
 #: Index of the state's parts (module docstring).
 N_CANAL, N_OTOLITH = 3, 2
-IX = N_CANAL + N_OTOLITH  # x, the cockpit's tilt
+II = N_CANAL + N_OTOLITH  # the integral of the tilt error
+IX = II + 1  # x, the cockpit's tilt
 IA, IW = IX + 1, IX + 2  # a, w: the aircraft's tilt and rate
 N_STATE = IX + 3
 #: Grid of the force term's weight (relative to its scale's) on which the gain is designed,
@@ -115,16 +116,16 @@ class AxisDesign:
 
     Attributes
     ----------
-    Ad, Bd : (8, 8), (8, 1) arrays
+    Ad, Bd : (9, 9), (9, 1) arrays
         The state's transition and input over one sample period (zero-order hold).
-    Qn : (8, 8) array
+    Qn : (9, 9) array
         Covariance of the process noise over one period: the white noises into ``a`` and
         ``w``, each of stationary variance 1 (the scale is immaterial to ``K``).
     Q, R, N : arrays
         Cost per sample ``X'QX + 2 X'N u + u'R u``.
-    P : (8, 8) array
+    P : (9, 9) array
         Solution of the discrete algebraic Riccati equation.
-    K : (1, 8) array
+    K : (1, 9) array
         The gain, ``u = -K X``.
     """
 
@@ -159,17 +160,22 @@ def _discrete(par: OptimalParams, h: float, canal: Any, otolith: Any):
     Ac, Bc, Cc, Dc = _discrete_siso(canal, h)
     Ao, Bo, Co, Do = _discrete_siso(otolith, h)
     nc, no = Ac.shape[0], Ao.shape[0]
-    ix = nc + no
+    ii = nc + no
+    ix = ii + 1
     ia, iw, n = ix + 1, ix + 2, ix + 3
     A = np.zeros((n, n))
     B = np.zeros((n, 1))
     A[:nc, :nc] = Ac
     A[:nc, iw] = -Bc[:, 0]
     B[:nc, 0] = Bc[:, 0]
-    A[nc:ix, nc:ix] = Ao
-    A[nc:ix, ix] = Bo[:, 0]
-    A[nc:ix, ia] = -Bo[:, 0]
-    B[nc:ix, 0] = h * Bo[:, 0]
+    A[nc:ii, nc:ii] = Ao
+    A[nc:ii, ix] = Bo[:, 0]
+    A[nc:ii, ia] = -Bo[:, 0]
+    B[nc:ii, 0] = h * Bo[:, 0]
+    # The integral of the tilt error, sum of h (x_k - a_k): a sustained force is followed
+    # without a lasting offset, whatever the Gauss-Markov model predicts of it.
+    A[ii, ii], A[ii, ix], A[ii, ia] = 1.0, h, -h
+    B[ii, 0] = h * h
     A[ix, ix] = 1.0
     B[ix, 0] = h
     # The aircraft's tilt and rate: first-order Gauss-Markov, sampled exactly; noise of unit
@@ -179,23 +185,24 @@ def _discrete(par: OptimalParams, h: float, canal: Any, otolith: Any):
     A[ia, ia], A[iw, iw] = pa, pw
     Qn = np.zeros((n, n))
     Qn[ia, ia], Qn[iw, iw] = 1.0 - pa * pa, 1.0 - pw * pw
-    C = np.zeros((4, n))
-    D = np.zeros((4, 1))
+    C = np.zeros((5, n))
+    D = np.zeros((5, 1))
     C[0, :nc] = Cc[0]
     C[0, iw] = -Dc[0, 0]
     D[0, 0] = Dc[0, 0]
-    C[1, nc:ix] = Co[0]
+    C[1, nc:ii] = Co[0]
     C[1, ix] = Do[0, 0]
     C[1, ia] = -Do[0, 0]
     D[1, 0] = h * Do[0, 0]
     D[2, 0] = 1.0
     C[3, ix] = 1.0
     D[3, 0] = h
+    C[4, ii] = 1.0
     return A, B, Qn, C, D
 
 
 def axis_design(par: OptimalParams, dt_s: float, sf_weight: float, *,
-                canal: Any = None, otolith: Any = None) -> AxisDesign:
+                canal: Any = None, otolith: Any = None, integral: bool = True) -> AxisDesign:
     """Design the LQ gain of one tilt axis (module docstring).
 
     Parameters
@@ -209,6 +216,9 @@ def axis_design(par: OptimalParams, dt_s: float, sf_weight: float, *,
     canal, otolith : scipy.signal.StateSpace, optional, keyword-only
         Continuous single-input single-output models (default: those of
         :mod:`spheresim.perception.vestibular`); the tests pass simpler ones.
+    integral : bool, keyword-only
+        With the integral of the tilt error (the block's design); without it the state and
+        its cost term are left out (the classic form, and the tests' scalar case).
 
     Returns
     -------
@@ -218,11 +228,20 @@ def axis_design(par: OptimalParams, dt_s: float, sf_weight: float, *,
     otolith = otolith_model() if otolith is None else otolith
     h = float(dt_s)
     Ad, Bd, Qn, C, D = _discrete(par, h, canal, otolith)
+    keep_rows = [0, 1, 2, 3, 4]
+    if not integral:
+        ii = np.atleast_2d(np.asarray(canal.A)).shape[0] + \
+            np.atleast_2d(np.asarray(otolith.A)).shape[0]
+        keep = [i for i in range(len(Ad)) if i != ii]
+        Ad, Bd, Qn = Ad[np.ix_(keep, keep)], Bd[keep], Qn[np.ix_(keep, keep)]
+        C, D, keep_rows = C[:4][:, keep], D[:4], [0, 1, 2, 3]
     scales = np.array([math.radians(par.rotation_error_scale_deg_s),
                        math.radians(par.sf_direction_error_scale_deg),
                        math.radians(par.cockpit_rate_scale_deg_s),
-                       math.radians(par.tilt_scale_deg)])
-    W = np.diag(np.array([1.0, float(sf_weight), 1.0, 1.0]) / scales ** 2)
+                       math.radians(par.tilt_scale_deg),
+                       math.radians(par.tilt_error_integral_scale_deg_s)])
+    W = np.diag((np.array([1.0, float(sf_weight), 1.0, 1.0, float(sf_weight)])
+                 / scales ** 2)[keep_rows])
     Q = h * C.T @ W @ C
     R = h * D.T @ W @ D
     N = h * C.T @ W @ D
@@ -233,7 +252,7 @@ def axis_design(par: OptimalParams, dt_s: float, sf_weight: float, *,
 
 @functools.lru_cache(maxsize=32)
 def gain_schedule(par: OptimalParams, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The gains on :data:`WEIGHT_GRID` (``(len(grid), 8)``) and the transition ``(Ad, Bd)``
+    """The gains on :data:`WEIGHT_GRID` (``(len(grid), 9)``) and the transition ``(Ad, Bd)``
     for the sample period ``dt_s`` (cached: one design per parameter set and period)."""
     Ks = np.empty((len(WEIGHT_GRID), N_STATE))
     d = None
@@ -292,7 +311,9 @@ class _StillCockpitError:
         self.sum_sf += k * es * es
         self.n_sf += k
         self.weight = k  # the metric's weight of the direction now (perceived size)
-        r0 = self.sum_rot / self.n_rot
+        # The rotation scale is also a floor: on a flight that has not rotated (a take-off
+        # roll) the estimate would go to zero and with it the weight of the force.
+        r0 = max(self.sum_rot / self.n_rot, math.radians(par.rotation_error_scale_deg_s) ** 2)
         s0 = self.sum_sf / self.n_sf
         m = (r0 / max(s0, 1e-30)) * (par.sf_direction_error_scale_deg
                                      / par.rotation_error_scale_deg_s) ** 2
@@ -393,9 +414,10 @@ class OptimalCueing:
         Ks, Ad, Bd = gain_schedule(par, h)
         if self._pending is not None:  # adapted start (reset): X = A X + B 0 in the filters
             X0 = self._pending
-            M = np.eye(IX) - Ad[:IX, :IX]
+            M = np.eye(II) - Ad[:II, :II]  # the filters (the integral starts at zero)
             for i in range(2):
-                self._z[i] = np.linalg.solve(M, Ad[:IX, IX:] @ X0[i, IX:])
+                self._z[i, :II] = np.linalg.solve(M, Ad[:II, IX:] @ X0[i, IX:])
+                self._z[i, II] = 0.0
             self._pending = None
         f = self._sf_I(sample)
         w_a = P @ np.asarray(sample.omega_body_rad_s, dtype=float)
