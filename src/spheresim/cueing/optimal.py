@@ -10,13 +10,15 @@ The problem (per tilt axis, solved once per parameter set and sample period, cac
     two tilt axes decouple into the same single-input problem (the roll axis with its sign
     flipped, ``x~ = -x1``), control ``u`` = the cockpit's rate about that axis. Its state::
 
-        X = (z_c (3), z_o (2), x, a, w)
+        X = (z_c (3), z_o (2), i, x, a, w)
 
     - ``z_c``: the semicircular-canal model of :mod:`spheresim.perception.vestibular` driven by
       the rotation error ``u - w`` (the model is linear: the difference of the two pilots'
       perceived rates is the canal of the difference); its output ``e_w = C z_c + D (u - w)``.
     - ``z_o``: the (normalised) otolith model driven by the tilt error ``x - a``; output
-      ``e_f = C z_o``, the perceived felt-force direction error.
+      ``e_f``, the perceived felt-force direction error.
+    - ``i``: the integral of the tilt error (a sustained force is followed without a lasting
+      offset, whatever the noise model predicts of it).
     - ``x``: the cockpit's tilt, ``x' = u``.
     - ``a``, ``w``: the aircraft's force-direction tilt (from its own seat) and rate about the
       axis, each first-order Gauss-Markov (white noise through ``1 / (tau s + 1)``,
@@ -24,39 +26,50 @@ The problem (per tilt axis, solved once per parameter set and sample period, cac
       filtered white noise, the causal prediction that what the aircraft does now fades over
       ``tau``: the force returns to the seat, the rate to zero.
 
-    Cost per sample, ``h (e_w / s_w)^2 + h k_g (e_f / s_f)^2 + h (u / s_u)^2 + h (x / s_x)^2``,
-    the scales ``s`` the parameters ``rotation_error_scale_deg_s``,
-    ``sf_direction_error_scale_deg``, ``cockpit_rate_scale_deg_s`` (effort) and
-    ``tilt_scale_deg`` (the cockpit's tilt from upright: its return; the rings turn without end,
-    so the only reach to keep is away from the lock, which the limiter below handles), and
-    ``k_g = clip(|f_a| / g, k_min, 1)`` the metric's weight of the direction by the g level
-    (near zero g the direction matters little). The vestibular models are sampled as the metric samples
-    them (first-order hold, :mod:`spheresim.perception.vestibular`; the cockpit's rate ``u``
-    held over each sample period ``h``, its tilt integrating it exactly, the Gauss-Markov
-    processes sampled exactly) and the discrete Riccati equation
-    (``scipy.linalg.solve_discrete_are``, with the cross term of the canal's feed-through) gives
-    ``u = -K X``. The gain depends on ``k_g``: it is designed on a grid of ``k_g`` and
-    interpolated (gain scheduling on the g level, the metric's time-varying weight).
+    Cost per sample, ``h [(e_w / s_w)^2 + k (e_f / s_f)^2 + k (i / s_i)^2 + (u / s_u)^2 +
+    (x / s_x)^2]``, the scales ``s`` the parameters ``rotation_error_scale_deg_s``,
+    ``sf_direction_error_scale_deg``, ``tilt_error_integral_scale_deg_s``,
+    ``cockpit_rate_scale_deg_s`` (effort) and ``tilt_scale_deg`` (the cockpit's tilt from
+    upright; the rings turn without end, so the only reach to keep is away from the lock, which
+    the limiter below handles). The vestibular models are sampled as the metric samples them
+    (first-order hold, :mod:`spheresim.perception.vestibular`; the cockpit's rate ``u`` held
+    over each sample period ``h``, its tilt integrating it exactly, the Gauss-Markov processes
+    sampled exactly) and the discrete Riccati equation (``scipy.linalg.solve_discrete_are``,
+    with the cross term of the canal's feed-through) gives ``u = -K X``.
+
+The weight ``k`` (gain scheduling)
+    The metric weighs the direction by the perceived force's size in g (near zero g the
+    direction matters little) and divides each channel by a still cockpit's error on the same
+    flight. ``k`` is both: the perceived size (clipped to 1) times ``(R0 / S0) (s_f / s_w)^2``,
+    ``R0`` and ``S0`` the running mean squared errors a still cockpit would have had so far (the
+    aircraft pilot's perceived rotation beyond the thresholds; the perceived force's angle from
+    the seat beyond its threshold, weighted as the metric), starting from ``s_w^2`` and
+    ``s_f^2`` worth ``normalisation_prior_s`` of flight, ``s_w^2`` also a floor of ``R0``
+    (:class:`_StillCockpitError`). The LQ cost is then the sum of the two channels' squared
+    ratios. The gain is designed on a grid of ``k`` (:data:`WEIGHT_GRID`) and interpolated in
+    ``log k``.
 
 What it is not
-    The metric's dead zones (the perception thresholds) are not quadratic and are left out;
-    the trade between the two channels is fixed by the scales, where the metric's ratios
-    divide each channel by a still cockpit's error on that flight. By certainty equivalence
-    the noises' intensities do not change ``K`` (only their correlation times do); they set
-    the cost's value only.
+    The metric's dead zones (the perception thresholds) are not quadratic and are left out (a
+    rotation's return below the threshold is free in the metric, not here), and there is no
+    foresight beyond the Gauss-Markov prediction. By certainty equivalence the noises'
+    intensities do not change ``K`` (only their correlation times do). docs/fly.md has the
+    measurements: a tie with the perceptual mode on the mean ratio, far from the bound.
 
 The block (:class:`OptimalCueing`)
     All of ``X`` is known: ``x`` from the cockpit's orientation, ``a`` from the aircraft's
-    specific force, ``w`` its rate, ``z_c`` and ``z_o`` the block's own filters run on the
-    rates and tilts actually given. The commanded angular velocity is the rotation about the
-    felt vertical ``(omega_a . u_s) u_s`` (1:1) plus the part of ``(u_x, 0, u_z)``
+    specific force, ``w`` its rate, ``z_c``, ``z_o`` and ``i`` the block's own filters run on
+    the rates and tilts actually given. The commanded angular velocity is the rotation about
+    the felt vertical ``(omega_a . u_s) u_s`` (1:1) plus the part of ``(u_x, 0, u_z)``
     perpendicular to ``u_s``; it goes through the perceptual mode's lock-aware, rate- and
     acceleration-limited joint-rate solve (:func:`~spheresim.cueing.perceptual.limited_joint_rates`)
     and the filters are advanced with the rates the rings were given.
 
 Parameters: ``[optimal]`` in ``defaults.toml``. Hazards as the perceptual mode's: the rotation
 about the vertical is unbounded by design; rates and accelerations are bounded here by the
-machine's limits and again by the shaper and the supervisor.
+machine's limits and again by the shaper and the supervisor. With the default correlation
+time a sustained acceleration is cued slowly (a 0.3 g surge 14 deg off after 20 s): the mode is
+experimental, not for flight training.
 
 References
 ----------
@@ -96,7 +109,8 @@ from .attitude import (
 from .params import CueingParams, OptimalParams, mode_params
 from .perceptual import limited_joint_rates
 
-__all__ = ["AxisDesign", "OptimalCueing", "axis_design", "gain_schedule", "tilt_coordinates"]
+__all__ = ["AxisDesign", "OptimalCueing", "axis_design", "design_period", "gain_schedule",
+           "tilt_coordinates"]
 
 #: Index of the state's parts (module docstring).
 N_CANAL, N_OTOLITH = 3, 2
@@ -107,7 +121,7 @@ N_STATE = IX + 3
 #: Grid of the force term's weight (relative to its scale's) on which the gain is designed,
 #: interpolated in its logarithm; beyond it the nearest end. Its low end: at zero the tilt
 #: would be in no cost term but the small tilt one and the cockpit would drift away.
-WEIGHT_GRID = np.geomspace(1e-3, 1e3, 31)
+WEIGHT_GRID = np.geomspace(1e-3, 1e3, 16)
 
 
 @dataclass(frozen=True)
@@ -117,7 +131,8 @@ class AxisDesign:
     Attributes
     ----------
     Ad, Bd : (9, 9), (9, 1) arrays
-        The state's transition and input over one sample period (zero-order hold).
+        The transition and input over one sample period (module docstring; 9 states with
+        the integral of the tilt error, 8 without).
     Qn : (9, 9) array
         Covariance of the process noise over one period: the white noises into ``a`` and
         ``w``, each of stationary variance 1 (the scale is immaterial to ``K``).
@@ -250,6 +265,13 @@ def axis_design(par: OptimalParams, dt_s: float, sf_weight: float, *,
     return AxisDesign(Ad, Bd, Qn, Q, R, N, Pr, K)
 
 
+def design_period(dt_s: float) -> float:
+    """The sample period the gains are designed for: ``dt_s`` on a logarithmic grid of 4 %
+    steps (``10^(k/60)`` s), so that a live source's jitter needs a few designs, not one per
+    sample (each costs about 0.5 s on this shared 2-core machine, :func:`gain_schedule`); within 2 % of ``dt_s``."""
+    return 10.0 ** (round(60.0 * math.log10(float(dt_s))) / 60.0)
+
+
 @functools.lru_cache(maxsize=32)
 def gain_schedule(par: OptimalParams, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The gains on :data:`WEIGHT_GRID` (``(len(grid), 9)``) and the transition ``(Ad, Bd)``
@@ -277,7 +299,11 @@ class _StillCockpitError:
 
     def __init__(self, par: OptimalParams) -> None:
         self.par = par
-        self.z = None
+        self.started = False
+        self.zc = self.zo = np.zeros((0, 3))  # canal, otolith states (per axis in columns)
+        self.u_last = np.array([0.0, -1.0, 0.0])  # upright until a force is seen
+        self.n_rot = self.n_sf = self.sum_rot = self.sum_sf = 0.0
+        self.weight = 1.0  # the metric's weight of the direction now (perceived size, in g)
 
     def update(self, h: float, w_a: np.ndarray, f_a: np.ndarray) -> float:
         """Advance by one sample; returns ``(R0 / S0) (s_f / s_w)^2``: the factor on the force
@@ -285,13 +311,12 @@ class _StillCockpitError:
         par = self.par
         (Ac, Bc, Cc, Dc), (Ao, Bo, Co, Do) = _aircraft_filters(h)
         n = float(np.linalg.norm(f_a))
-        u = f_a / n if n > 1e-9 else (self.u_last if self.z is not None else
-                                      np.array([0.0, -1.0, 0.0]))
+        u = f_a / n if n > 1e-9 else self.u_last  # free fall: the last direction (as the metric)
         v = np.stack([w_a, u, f_a])  # (3 signals, 3 axes)
-        if self.z is None:  # adapted to the first sample
+        if not self.started:  # adapted to the first sample
             self.zc = np.linalg.solve(np.eye(len(Ac)) - Ac, Bc[:, :1] @ v[None, 0])
             self.zo = np.linalg.solve(np.eye(len(Ao)) - Ao, Bo[:, :1] @ v[1:].reshape(1, 6))
-            self.z = True
+            self.started = True
             prior = par.normalisation_prior_s / h
             self.n_rot, self.n_sf = prior, prior
             self.sum_rot = prior * math.radians(par.rotation_error_scale_deg_s) ** 2
@@ -310,14 +335,13 @@ class _StillCockpitError:
         es = max(theta - direction_threshold_rad(gravity_m_s2=par.gravity_m_s2), 0.0)
         self.sum_sf += k * es * es
         self.n_sf += k
-        self.weight = k  # the metric's weight of the direction now (perceived size)
+        self.weight = k
         # The rotation scale is also a floor: on a flight that has not rotated (a take-off
         # roll) the estimate would go to zero and with it the weight of the force.
         r0 = max(self.sum_rot / self.n_rot, math.radians(par.rotation_error_scale_deg_s) ** 2)
         s0 = self.sum_sf / self.n_sf
-        m = (r0 / max(s0, 1e-30)) * (par.sf_direction_error_scale_deg
-                                     / par.rotation_error_scale_deg_s) ** 2
-        return m
+        return (r0 / max(s0, 1e-30)) * (par.sf_direction_error_scale_deg
+                                        / par.rotation_error_scale_deg_s) ** 2
 
 
 def tilt_coordinates(u: np.ndarray) -> np.ndarray:
@@ -409,8 +433,7 @@ class OptimalCueing:
         if not self._reset:
             return self.reset(sample)
         par = self.params
-        # One design per sample period, to 0.1 ms (a recording's jitter does not redesign).
-        h = max(round(dt, 4), 1e-4)
+        h = design_period(dt)
         Ks, Ad, Bd = gain_schedule(par, h)
         if self._pending is not None:  # adapted start (reset): X = A X + B 0 in the filters
             X0 = self._pending
