@@ -26,7 +26,7 @@ from spheresim.cueing import (
     load_cueing_params,
     make_cueing,
 )
-from spheresim.cueing.optimal import IA, IW, IX, axis_design, tilt_coordinates
+from spheresim.cueing.optimal import IA, IW, IX, axis_design, design_period, tilt_coordinates
 from spheresim.errors import InputError
 from spheresim.model.kinematics import orientation
 from spheresim.model.machine import load_machine
@@ -239,3 +239,13 @@ def test_params_are_validated_and_loaded(tmp_path):
         load_cueing_params(p)
     with pytest.raises(InputError, match="CueingParams or OptimalParams"):
         OptimalCueing(object())  # type: ignore[arg-type]
+
+
+def test_a_jittered_period_needs_few_designs():
+    rng = np.random.default_rng(0)
+    dts = 0.01 * (1.0 + 0.2 * rng.uniform(-1.0, 1.0, 2000))  # +-20 % jitter at 100 Hz
+    keys = {design_period(dt) for dt in dts}
+    assert len(keys) <= 12
+    for dt in dts[:200]:
+        assert abs(design_period(dt) / dt - 1.0) <= 0.0193  # half a 10^(1/60) step
+    assert design_period(0.01) == pytest.approx(0.01, rel=1e-12)
