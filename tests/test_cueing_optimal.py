@@ -53,8 +53,8 @@ def test_mode_is_registered_and_on_the_command_line():
     assert "optimal" in CUEING_MODES
     assert isinstance(make_cueing("optimal"), OptimalCueing)
     assert _parser().parse_args(["fly", "--out", "x", "--cueing", "optimal"]).cueing == "optimal"
-    assert _parser().parse_args(["run", "--source", "csv:x.csv", "--cueing", "optimal"]
-                                ).cueing == "optimal"
+    with pytest.raises(SystemExit):  # offline only: run does not offer it (its design stalls)
+        _parser().parse_args(["run", "--source", "csv:x.csv", "--cueing", "optimal"])
 
 
 @pytest.mark.parametrize("dt, weight", [(0.01, 1.0), (1 / 60, 0.05), (0.01, 30.0)])

@@ -508,11 +508,22 @@ def test_run_parser_offers_every_controller_and_cueing_mode():
     # builds through make_controller.
     from spheresim.cli import _parser as cli_parser
     from spheresim.control.registry import CONTROLLER_REGISTRY
-    from spheresim.cueing import CUEING_MODES
+    from spheresim.cueing import CUEING_MODES, LIVE_CUEING_MODES, OFFLINE_ONLY
 
     p = cli_parser()
     sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
-    for command in ("run", "fly"):
+    for command, modes in (("run", LIVE_CUEING_MODES), ("fly", CUEING_MODES)):
         acts = {a.dest: a for a in sub.choices[command]._actions}
         assert list(acts["controller"].choices) == list(CONTROLLER_REGISTRY), command
-        assert list(acts["cueing"].choices) == list(CUEING_MODES), command
+        assert list(acts["cueing"].choices) == list(modes), command
+    assert set(LIVE_CUEING_MODES) | set(OFFLINE_ONLY) == set(CUEING_MODES)
+    assert "perceptual" in LIVE_CUEING_MODES and "optimal" in OFFLINE_ONLY
+
+
+def test_an_offline_only_cueing_is_refused_by_the_real_time_loop_with_its_reason(machine):
+    from spheresim.errors import InputError
+
+    with pytest.raises(InputError, match=r"cueing 'optimal' is offline only .*stall a live "
+                                         r"flight.*expected one of perceptual"):
+        RealTimeLoop(PacedTraceSource(trace()), machine, clock=FakeClock(1e-3),
+                     cueing="optimal", keyboard=False)

@@ -49,6 +49,16 @@ CUEING_MODES: tuple[str, ...] = ("perceptual", "attitude", "specific-force", "mp
                                    "optimal")
 #: The default cueing mode (flight training).
 DEFAULT_CUEING: str = CUEING_MODES[0]
+#: Why a mode cannot fly in the real-time loop (``spheresim run``): offline only (fly, the
+#: batch, the benchmarks). The optimal mode designs its gains once per sample period (a
+#: Riccati design, ~0.5 s here) at the first sample of each new period, which in a live
+#: flight would stall the front half (a hold, then the watchdog's park).
+OFFLINE_ONLY: dict[str, str] = {
+    "optimal": "it designs its gains at the first sample of each new sample period (~0.5 s "
+               "each), which would stall a live flight",
+}
+#: The modes the real-time loop flies (``spheresim run --cueing``).
+LIVE_CUEING_MODES: tuple[str, ...] = tuple(m for m in CUEING_MODES if m not in OFFLINE_ONLY)
 
 
 def make_cueing(mode: str, params_path=None, *, limits=None):
@@ -78,6 +88,8 @@ def make_cueing(mode: str, params_path=None, *, limits=None):
 
 __all__ = [
     "CUEING_MODES",
+    "LIVE_CUEING_MODES",
+    "OFFLINE_ONLY",
     "DEFAULT_CUEING",
     "AttitudeCueing",
     "AttitudeParams",

@@ -268,7 +268,8 @@ def axis_design(par: OptimalParams, dt_s: float, sf_weight: float, *,
 def design_period(dt_s: float) -> float:
     """The sample period the gains are designed for: ``dt_s`` on a logarithmic grid of 4 %
     steps (``10^(k/60)`` s), so that a live source's jitter needs a few designs, not one per
-    sample (each costs about 0.5 s on this shared 2-core machine, :func:`gain_schedule`); within 2 % of ``dt_s``."""
+    sample (each costs about 0.5 s on this shared 2-core machine, :func:`gain_schedule`);
+    within 2 % of ``dt_s``."""
     return 10.0 ** (round(60.0 * math.log10(float(dt_s))) / 60.0)
 
 

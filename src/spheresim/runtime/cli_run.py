@@ -27,7 +27,7 @@ from urllib.parse import urlsplit
 
 # The registries: the names --controller and --cueing offer.
 from ..control.registry import CONTROLLERS
-from ..cueing import CUEING_MODES
+from ..cueing import LIVE_CUEING_MODES
 from .log_flight import CUE_QUALITY_KEYS
 from .rtenv import AFFINITY_CHOICES, SCHED_CHOICES
 
@@ -233,7 +233,9 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--controller", default="computed-torque", choices=list(CONTROLLERS))
     from ..cueing import DEFAULT_CUEING
 
-    p.add_argument("--cueing", default=DEFAULT_CUEING, choices=list(CUEING_MODES))
+    p.add_argument("--cueing", default=DEFAULT_CUEING, choices=list(LIVE_CUEING_MODES),
+                   help="motion cueing of the live flight (the offline-only modes of "
+                        "spheresim fly are not offered)")
     p.add_argument("--cueing-config", help="TOML file of cueing parameters")
     p.add_argument("--aircraft", help="JSBSim aircraft (jsbsim: sources)")
     p.add_argument("--watchdog-s", type=float, default=0.1,

@@ -37,13 +37,13 @@ import math
 import numpy as np
 
 from ..control.shaping import AxisLimits, ReferenceShaper
-from ..cueing import CUEING_MODES
+from ..cueing import LIVE_CUEING_MODES
 from ..errors import InputError
 from . import front_ring as fr
 from . import rtcore
 from .log import SOURCE_COLUMNS
 
-__all__ = ["CUEING_MODES", "LiveChain"]
+__all__ = ["LIVE_CUEING_MODES", "LiveChain"]
 
 
 #: Segments the playback's queue holds before it grows (a 100-Hz source keeps 1-2 queued).

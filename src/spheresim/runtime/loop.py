@@ -58,7 +58,7 @@ import numpy as np
 from ..control.base import Reference
 from ..control.compiled import CompiledController, ControllerBlock
 from ..control.factory import CONTROLLERS, make_controller
-from ..cueing import DEFAULT_CUEING
+from ..cueing import DEFAULT_CUEING, LIVE_CUEING_MODES, OFFLINE_ONLY
 from ..errors import InputError
 from ..model.machine import Machine, load_machine
 from . import front_ring as fr
@@ -68,7 +68,7 @@ from .clock import FakeClock, MonotonicClock, measure_floor
 from .commands import CommandPort, KeyboardCommands, check_token, new_token
 from .drives import Drive, DriveFeedback, SimDrive
 from .front_half import FrontHalf
-from .live_chain import CUEING_MODES, LiveChain
+from .live_chain import LiveChain
 from .log import COLUMNS, ROW_GROUPS, ROW_WIDTH, RunLog, decode_rows
 from .paths import HomePath, SoftStart
 from .rtenv import RealTimeEnvironment, sleeping_pacing
@@ -175,8 +175,8 @@ class RealTimeLoop:
     drive : Drive, optional
         Default: a :class:`~.drives.SimDrive` of the machine at rest at home.
     cueing : str
-        A cueing mode (:data:`spheresim.cueing.CUEING_MODES`); default the project's default
-        (:data:`~spheresim.cueing.DEFAULT_CUEING`, as ``spheresim run``).
+        A live cueing mode (:data:`spheresim.cueing.LIVE_CUEING_MODES`); default the project's
+        default (:data:`~spheresim.cueing.DEFAULT_CUEING`, as ``spheresim run``).
     controller : str
         One of :data:`spheresim.control.factory.CONTROLLERS`.
     rate_hz : float
@@ -265,9 +265,13 @@ class RealTimeLoop:
         if isinstance(machine_spec, (str, Path)) and Path(machine_spec).suffix == ".toml":
             machine_spec = str(Path(machine_spec).resolve())
         self.machine_spec = str(machine_spec)
-        if cueing not in CUEING_MODES:
+        if cueing in OFFLINE_ONLY:
+            raise InputError(f"cueing {cueing!r} is offline only (fly, the batch): "
+                             f"{OFFLINE_ONLY[cueing]}; expected one of "
+                             f"{', '.join(LIVE_CUEING_MODES)}")
+        if cueing not in LIVE_CUEING_MODES:
             raise InputError(f"cueing {cueing!r} is unknown; expected one of "
-                             f"{', '.join(CUEING_MODES)}")
+                             f"{', '.join(LIVE_CUEING_MODES)}")
         if controller not in CONTROLLERS:
             raise InputError(f"controller {controller!r} is unknown; expected one of "
                              f"{', '.join(CONTROLLERS)}")
