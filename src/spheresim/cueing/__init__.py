@@ -23,15 +23,8 @@ Parameters come from ``defaults.toml`` and a user file, via :func:`load_cueing_p
 The samples are any objects with the attributes of ``spheresim.sources.FlightSample``.
 """
 
-from .attitude import (
-    AttitudeCueing,
-    CueTarget,
-    aircraft_orientation_BI,
-    aircraft_specific_force_direction_I,
-    felt_gravity_direction_I,
-)
-from .mpc import MpcCueing
-from .optimal import OptimalCueing
+from typing import TYPE_CHECKING, Any
+
 from .params import (
     AttitudeParams,
     CueingParams,
@@ -41,8 +34,41 @@ from .params import (
     SpecificForceParams,
     load_cueing_params,
 )
-from .perceptual import PerceptualCueing
-from .washout import SpecificForceCueing
+
+# The modes' blocks are imported when first used (PEP 562): the registries below are all the
+# command line's parser needs, and the blocks' imports (scipy.signal, OSQP, the compiled laws)
+# took 1.5 s of `spheresim --help` (measured).
+_LAZY: dict[str, str] = {
+    "AttitudeCueing": ".attitude", "CueTarget": ".attitude",
+    "aircraft_orientation_BI": ".attitude", "aircraft_specific_force_direction_I": ".attitude",
+    "felt_gravity_direction_I": ".attitude", "MpcCueing": ".mpc", "OptimalCueing": ".optimal",
+    "PerceptualCueing": ".perceptual", "SpecificForceCueing": ".washout",
+}
+if TYPE_CHECKING:
+    from .attitude import (
+        AttitudeCueing,
+        CueTarget,
+        aircraft_orientation_BI,
+        aircraft_specific_force_direction_I,
+        felt_gravity_direction_I,
+    )
+    from .mpc import MpcCueing
+    from .optimal import OptimalCueing
+    from .perceptual import PerceptualCueing
+    from .washout import SpecificForceCueing
+
+
+def __getattr__(name: str) -> Any:
+    """The modes' blocks, imported on first use."""
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(mod, __name__), name)
+    globals()[name] = value
+    return value
+
 
 #: The cueing modes (``--cueing``); the first is the default.
 CUEING_MODES: tuple[str, ...] = ("perceptual", "attitude", "specific-force", "mpc",
@@ -70,6 +96,11 @@ def make_cueing(mode: str, params_path=None, *, limits=None):
     acceleration limits; without them those modes leave the limits to the reference shaper.
     """
     from ..errors import InputError
+    from .attitude import AttitudeCueing
+    from .mpc import MpcCueing
+    from .optimal import OptimalCueing
+    from .perceptual import PerceptualCueing
+    from .washout import SpecificForceCueing
 
     params = params_path if isinstance(params_path, CueingParams) \
         else load_cueing_params(params_path)

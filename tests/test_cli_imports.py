@@ -1,0 +1,26 @@
+"""The command line's parser needs the registries, not the blocks behind them: building it (all
+that `spheresim --help` does) must not import the cueing modes' blocks and their heavy
+dependencies (scipy.signal, OSQP: 1.5 s of `spheresim --help` before the cueing package's
+blocks were imported lazily). Checked in a fresh interpreter, by what it imported."""
+
+import json
+import subprocess
+import sys
+
+
+def test_the_parser_imports_no_cueing_block():
+    code = ("import json, sys; from spheresim.cli import _parser; _parser(); "
+            "print(json.dumps(sorted(m for m in sys.modules if m.startswith(('scipy.signal', "
+            "'osqp', 'spheresim.cueing.')))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True).stdout
+    loaded = json.loads(out.strip().splitlines()[-1])
+    assert loaded == ["spheresim.cueing.params"], loaded
+
+
+def test_the_blocks_load_on_first_use():
+    code = ("import spheresim.cueing as c; p = c.PerceptualCueing; import sys; "
+            "print(p.__module__, 'spheresim.cueing.perceptual' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True).stdout.split()
+    assert out == ["spheresim.cueing.perceptual", "True"]
