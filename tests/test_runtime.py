@@ -113,6 +113,22 @@ def test_jsbsim_aileron_roll_on_the_fake_clock(machine, roll_trace):
     assert abs(phi_end / TWO_PI - round(phi_end / TWO_PI)) < 1e-3  # parked at a home
 
 
+def test_a_source_spec_is_what_spheresim_run_makes_of_it(machine, tmp_path):
+    """The loop takes the CLI's source specs: a recording is flown ahead and paced (the
+    same samples as the recording's own trace), and a bad spec is a one-line error."""
+    from spheresim.errors import InputError
+
+    loop = make_loop("jsbsim:aileron-roll", machine)
+    assert isinstance(loop.source, PacedTraceSource)
+    want = collect(JSBSimSource("aileron-roll"))
+    np.testing.assert_array_equal(loop.source.trace.t_s, want.t_s)
+    np.testing.assert_array_equal(loop.source.trace.euler_rad, want.euler_rad)
+    rep = loop.run(2.0)
+    assert rep.final_state == "parked"
+    with pytest.raises(InputError, match="unknown scheme 'udp'"):
+        make_loop("udp://127.0.0.1:5000", machine)
+
+
 def test_csv_replay_on_the_fake_clock(machine, tmp_path):
     tr = synthetic_trace(4.0)
     path = tmp_path / "flight.csv"

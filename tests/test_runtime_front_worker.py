@@ -316,23 +316,24 @@ def _send_flightgear(port: int, directory: str, seconds: float, go) -> None:
 
 
 def test_a_udp_source_of_the_cli_is_bound_and_flown_in_the_worker(tmp_path):
-    """The CLI's path for a UDP source (``build_source``: the spec checked by opening it here,
-    then a SourceFactory that binds the socket in the worker's process): JSBSim's real
+    """The CLI's path for a UDP source, given to the loop as its spec (``source_from_spec``: the
+    spec checked by opening it here, then a SourceFactory that binds the socket in the worker's
+    process): JSBSim's real
     FLIGHTGEAR datagrams reach the worker's socket, the loop engages on them, flies them live
     and parks. Real clock; the outcome, not the timing, is asserted."""
     import multiprocessing as mp
     import socket
 
     from spheresim.runtime import SupervisorConfig
-    from spheresim.runtime.cli_run import build_source
     from spheresim.runtime.clock import MonotonicClock
-    from spheresim.runtime.front_worker import SourceFactory
+    from spheresim.runtime.front_worker import SourceFactory, source_from_spec
     from spheresim.runtime.loop import RealTimeLoop
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # a free port, then let go
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    src, duration = build_source(f"fgnative://127.0.0.1:{port}")
+    spec = f"fgnative://127.0.0.1:{port}"
+    src, duration = source_from_spec(spec)  # what the loop makes of the spec, as the CLI
     assert isinstance(src, SourceFactory) and duration is None
     ctx = mp.get_context("spawn")
     go = ctx.Event()
@@ -340,7 +341,7 @@ def test_a_udp_source_of_the_cli_is_bound_and_flown_in_the_worker(tmp_path):
                          daemon=True)
     sender.start()
     cfg = SupervisorConfig(soft_start_s=0.5, home_rate_fraction=1.0, home_accel_fraction=0.5)
-    loop = RealTimeLoop(src, "as-built", rate_hz=250.0, clock=MonotonicClock(4e-3, spin_s=4e-3),
+    loop = RealTimeLoop(spec, "as-built", rate_hz=250.0, clock=MonotonicClock(4e-3, spin_s=4e-3),
                         keyboard=False, realtime_tweaks=False, front_worker=True,
                         supervisor_config=cfg, record=True)
     try:

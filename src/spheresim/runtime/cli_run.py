@@ -32,11 +32,10 @@ from .log_flight import CUE_QUALITY_KEYS
 from .rtenv import AFFINITY_CHOICES, SCHED_CHOICES
 
 __all__ = ["DEFAULT_ESTOP_PORT", "add_replay_parser", "add_run_parser", "build_drive",
-           "build_source", "cmd_replay", "cmd_run"]
+           "cmd_replay", "cmd_run"]
 
 #: Default UDP command port (127.0.0.1).
 DEFAULT_ESTOP_PORT = 5599
-_LIVE_SCHEMES = ("fgnative", "xplane")
 
 #: What the keys of ``run --json`` mean (docs/outputs.md has the whole report).
 RUN_REPORT_MEANING: dict[str, str] = {
@@ -109,52 +108,6 @@ def _allow_from(text: str | None) -> list[str]:
     if not text:
         return []
     return [a.strip() for a in text.split(",") if a.strip()]
-
-
-def build_source(spec: str, *, aircraft: str | None = None, jsbsim_duration_s: float | None = None,
-                 allow_remote: bool = False, allow_from: list[str] | None = None):
-    """The live source for ``spec`` and whether it is a recording (with a length).
-
-    Returns
-    -------
-    (source, duration_s or None)
-    """
-    from ..errors import InputError
-
-    if not isinstance(spec, str) or not spec.strip():
-        raise InputError("--source: expected jsbsim:MANEUVER, csv:PATH, fgnative://HOST:PORT or "
-                         "xplane://HOST:PORT")
-    text = spec.strip()
-    scheme = text.split(":", 1)[0].lower() if ":" in text else ""
-    if scheme in _LIVE_SCHEMES:
-        from ..sources.live import open_live_source
-        from .front_worker import SourceFactory
-
-        # Opened here first, so a bad spec or a port in use is a one-line error before
-        # anything starts; then closed, and opened again where it is polled (the front-end
-        # worker binds its socket in its own process; a port taken in between fails there,
-        # with the same message).
-        senders = list(allow_from or [])
-        open_live_source(text, allow_remote=allow_remote, allow_from=senders).close()
-        return SourceFactory(open_live_source, text, allow_remote=allow_remote,
-                             allow_from=senders), None
-    if "://" in text:
-        raise InputError(f"--source {text!r}: unknown scheme {scheme!r}; expected "
-                         "jsbsim:MANEUVER, csv:PATH, fgnative://HOST:PORT or xplane://HOST:PORT")
-    if allow_from:
-        raise InputError("--allow-from applies to the UDP sources (fgnative://, xplane://) "
-                         "only")
-    from ..sources import collect, open_source
-    from .paced import PacedTraceSource
-
-    kw: dict[str, str | float] = {}
-    if scheme in ("jsbsim", "") and not text.lower().startswith("csv:"):
-        if aircraft is not None:
-            kw["aircraft"] = aircraft
-        if jsbsim_duration_s is not None:
-            kw["duration_s"] = jsbsim_duration_s
-    src = PacedTraceSource(collect(open_source(text, **kw)))
-    return src, src.duration_s
 
 
 def build_drive(spec: str, machine, *, rate_hz: float = 1000.0, jitter_s: float = 0.005,
@@ -282,6 +235,7 @@ def cmd_run(args) -> int:
     from ..errors import InputError
     from ..model.machine import load_machine
     from .clock import MonotonicClock
+    from .front_worker import LIVE_SCHEMES, source_from_spec
     from .loop import FLOOR_MIN_RUN_S, RealTimeLoop
 
     if args.rate_hz is None or not (10.0 <= args.rate_hz <= 20000.0):
@@ -312,7 +266,7 @@ def cmd_run(args) -> int:
                          f"jitter tolerance plus one period ({args.drive_jitter_ms + period_ms:g}"
                          " ms) and at most 2000 ms")
     if args.allow_remote and not (args.drive.startswith("udp:") or
-                                  args.source.split(":", 1)[0].lower() in _LIVE_SCHEMES):
+                                  args.source.split(":", 1)[0].lower() in LIVE_SCHEMES):
         raise InputError("--allow-remote applies to the UDP sources (fgnative://, xplane://) "
                          "and the UDP drive (--drive udp://) only")
     if args.command_token is not None:
@@ -335,7 +289,7 @@ def cmd_run(args) -> int:
                         bind_host=args.drive_bind)
     tmp_dir = None
     try:
-        source, length = build_source(args.source, aircraft=args.aircraft,
+        source, length = source_from_spec(args.source, aircraft=args.aircraft,
                                       jsbsim_duration_s=args.duration,
                                       allow_remote=args.allow_remote,
                                       allow_from=_allow_from(args.allow_from))

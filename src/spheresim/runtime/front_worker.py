@@ -30,7 +30,10 @@ from typing import Any
 from ..errors import SpheresimError
 from .front_ring import C_HEART, C_STATE, C_STOP, C_T0, S_ENDED, S_FAILED, S_READY, FrontRing
 
-__all__ = ["FrontWorker", "SourceFactory"]
+__all__ = ["LIVE_SCHEMES", "FrontWorker", "SourceFactory", "source_from_spec"]
+
+#: The schemes of the UDP sources (``spheresim run --source``), opened where they are polled.
+LIVE_SCHEMES: tuple[str, ...] = ("fgnative", "xplane")
 
 # How long the worker waits between polls at most (s): for the loop's requests (a
 # resynchronisation when it engages: answered within this) and a source without a due time or a
@@ -58,6 +61,54 @@ class SourceFactory:
     def name(self) -> str:
         """What it opens."""
         return str(self.args[0]) if self.args else getattr(self.make, "__name__", "source")
+
+
+def source_from_spec(spec: str, *, aircraft: str | None = None,
+                     jsbsim_duration_s: float | None = None, allow_remote: bool = False,
+                     allow_from: list[str] | None = None):
+    """The real-time loop's source for ``spec`` (as ``spheresim run --source``: ``jsbsim:MANEUVER``,
+    ``csv:PATH``, ``fgnative://HOST:PORT``, ``xplane://HOST:PORT``) and its length: a
+    recording flown ahead and paced on the loop's clock, or a UDP source as a
+    :class:`SourceFactory` (checked by opening it here, then bound in the worker's process).
+
+    Returns
+    -------
+    (source, duration_s or None)
+    """
+    from ..errors import InputError
+
+    if not isinstance(spec, str) or not spec.strip():
+        raise InputError("--source: expected jsbsim:MANEUVER, csv:PATH, fgnative://HOST:PORT or "
+                         "xplane://HOST:PORT")
+    text = spec.strip()
+    scheme = text.split(":", 1)[0].lower() if ":" in text else ""
+    if scheme in LIVE_SCHEMES:
+        from ..sources.live import open_live_source
+        # Opened here first, so a bad spec or a port in use is a one-line error before
+        # anything starts; then closed, and opened again where it is polled (the front-end
+        # worker binds its socket in its own process; a port taken in between fails there,
+        # with the same message).
+        senders = list(allow_from or [])
+        open_live_source(text, allow_remote=allow_remote, allow_from=senders).close()
+        return SourceFactory(open_live_source, text, allow_remote=allow_remote,
+                             allow_from=senders), None
+    if "://" in text:
+        raise InputError(f"--source {text!r}: unknown scheme {scheme!r}; expected "
+                         "jsbsim:MANEUVER, csv:PATH, fgnative://HOST:PORT or xplane://HOST:PORT")
+    if allow_from:
+        raise InputError("--allow-from applies to the UDP sources (fgnative://, xplane://) "
+                         "only")
+    from ..sources import collect, open_source
+    from .paced import PacedTraceSource
+
+    kw: dict[str, str | float] = {}
+    if scheme in ("jsbsim", "") and not text.lower().startswith("csv:"):
+        if aircraft is not None:
+            kw["aircraft"] = aircraft
+        if jsbsim_duration_s is not None:
+            kw["duration_s"] = jsbsim_duration_s
+    src = PacedTraceSource(collect(open_source(text, **kw)))
+    return src, src.duration_s
 
 
 def _serve(conn, shm_name: str, rows: int, source, limits, cueing: str, cueing_params,

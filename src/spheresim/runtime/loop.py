@@ -167,9 +167,14 @@ class RealTimeLoop:
     Parameters
     ----------
     source
-        A live source: ``poll(now_s) -> sample | None``, and optionally ``close()``, ``stats``
-        (``received``, ``accepted``, ``rejected``) and ``events`` (deque of
-        ``(t_s, reason, detail)``). :class:`~.paced.PacedTraceSource` wraps recorded flights.
+        A spec as ``spheresim run --source`` takes (``jsbsim:MANEUVER``, ``csv:PATH``,
+        ``fgnative://HOST:PORT``, ``xplane://HOST:PORT``; :func:`~.front_worker.source_from_spec`:
+        a UDP source is then bound in the front-end worker's process), a
+        :class:`~.front_worker.SourceFactory`, or a live source object: ``poll(now_s) -> sample
+        | None``, and optionally ``close()``, ``stats`` (``received``, ``accepted``,
+        ``rejected``) and ``events`` (deque of ``(t_s, reason, detail)``);
+        :class:`~.paced.PacedTraceSource` wraps recorded flights. A UDP source given as an
+        object stays in this process, so its front half runs in the ticks: give its spec.
     machine : Machine or str
         The machine (or a preset name / TOML path).
     drive : Drive, optional
@@ -252,8 +257,10 @@ class RealTimeLoop:
                  front_worker: bool | None = None, affinity: str = "auto",
                  sched: str = "auto", floor_s: float | None = None,
                  fast_tick: bool = True) -> None:
-        from .front_worker import SourceFactory
+        from .front_worker import SourceFactory, source_from_spec
 
+        if isinstance(source, str):
+            source, _ = source_from_spec(source)
         if not hasattr(source, "poll") and not isinstance(source, SourceFactory):
             raise InputError(f"source: expected a live source with poll(now_s), got "
                              f"{type(source).__name__}")
