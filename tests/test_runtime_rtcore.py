@@ -7,6 +7,7 @@ No timing is asserted."""
 import gc
 import math
 import os
+import time
 
 import numba as nb
 import numpy as np
@@ -405,3 +406,83 @@ def test_python_and_compiled_controllers_fly_the_same_loop(machine, controller):
     assert len(a["t_s"]) == len(b["t_s"]) and "live" in set(a["mode"])
     for c in ("v_outer_V", "v_middle_V", "v_inner_V", "theta_rad", "phi_rad"):
         assert np.max(np.abs(a[c] - b[c])) < 1e-6, c
+
+
+def _proc_state(pid: int) -> str | None:
+    """The state letter of process ``pid`` (R, S, T, ...; None if gone or a zombie)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            st = fh.read().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return None
+    return None if st in ("Z", "X") else st
+
+
+def _wait_state(pid: int, ok, timeout_s: float = 10.0) -> str | None:
+    """The process's state once ``ok(state)`` (signals arrive asynchronously), or at the
+    timeout."""
+    deadline = time.monotonic() + timeout_s
+    st = _proc_state(pid)
+    while not ok(st) and time.monotonic() < deadline:
+        time.sleep(1e-3)
+        st = _proc_state(pid)
+    return st
+
+
+def _fifo_env():
+    """An environment with SCHED_FIFO on a pinned core, or a skip where that is not possible."""
+    if not (hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) >= 2):
+        pytest.skip("the idle spinner needs two cores")
+    env = RealTimeEnvironment(sched="auto", sleeping=True, gc_off=False)
+    env.__enter__()
+    if env.report["sched"]["policy"] != "SCHED_FIFO":
+        env.__exit__(None, None, None)
+        pytest.skip("SCHED_FIFO not permitted here")
+    return env
+
+
+def test_the_idle_spinner_runs_on_the_loops_core_at_the_lowest_policy_and_ends_with_it():
+    env = _fifo_env()
+    try:
+        rep = env.report["idle_spinner"]
+        assert rep["used"], rep
+        pid = env.spinner_pid
+        assert pid == rep["pid"] and _proc_state(pid) in ("R", "S")
+        assert os.sched_getaffinity(pid) == set(env.report["affinity"]["loop_cpus"]) \
+            == {rep["cpu"]}
+        assert os.sched_getscheduler(pid) == os.SCHED_IDLE
+        with env.normal_policy():  # the floor's empty loop: the spinner is paused
+            assert _wait_state(pid, lambda st: st == "T") == "T"
+        assert _wait_state(pid, lambda st: st != "T") in ("R", "S")
+    finally:
+        env.__exit__(None, None, None)
+    assert _proc_state(pid) is None
+
+
+def test_no_idle_spinner_without_fifo_or_when_asked_off():
+    env = RealTimeEnvironment(sched="other", gc_off=False)
+    with env:
+        assert env.report["idle_spinner"]["used"] is False and env.spinner_pid is None
+        assert "SCHED_FIFO" in env.report["idle_spinner"]["why"]
+    env = RealTimeEnvironment(sched="auto", sleeping=True, gc_off=False, idle_spinner=False)
+    with env:
+        assert env.report["idle_spinner"] == {"used": False, "why": "off (asked)"}
+
+
+def test_the_idle_spinner_ends_itself_when_the_loops_process_dies(tmp_path):
+    """The loop's process killed without its clean-up: the spinner must not outlive it."""
+    import subprocess
+    import sys
+
+    code = ("import os, sys; from spheresim.runtime.rtenv import RealTimeEnvironment; "
+            "env = RealTimeEnvironment(sched='auto', sleeping=True, gc_off=False); "
+            "env.__enter__(); print(env.spinner_pid, flush=True); os._exit(0)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True).stdout.split()
+    if not out or out[-1] == "None":
+        pytest.skip("no idle spinner here (SCHED_FIFO or two cores not available)")
+    pid = int(out[-1])
+    deadline = time.monotonic() + 30.0  # it checks every ~0.1 s of spinning
+    while _proc_state(pid) is not None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert _proc_state(pid) is None

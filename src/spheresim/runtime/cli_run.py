@@ -91,7 +91,9 @@ def _realtime_line(out: dict) -> str:
     aff_s = (f"loop on CPU {aff['loop_cpus']}, helpers on {aff['helper_cpus']}" if aff["used"]
              else f"no affinity ({aff['why']})")
     sch = rt["sched"]
-    return f"real-time settings: gc {rt['gc']}; {aff_s}; {sch['policy']} ({sch['why']})"
+    sp = rt.get("idle_spinner", {})
+    sp_s = f"; idle spinner on CPU {sp['cpu']}" if sp.get("used") else ""
+    return f"real-time settings: gc {rt['gc']}; {aff_s}; {sch['policy']} ({sch['why']}){sp_s}"
 
 
 def _floor_line(fl: dict) -> str:

@@ -17,6 +17,18 @@ scheduling policy, set for a run and restored after it (even on an error).
   period): a thread that busy-waits under ``SCHED_FIFO`` meets the kernel's real-time
   throttling (``sched_rt_runtime_us``), measured here as stalls of up to 48 ms, while with
   sleeping pacing it cut the p99 lateness from 4.9 to 0.75 ms. Otherwise ``SCHED_OTHER``.
+- **Idle spinner** (with ``SCHED_FIFO`` on a pinned core): a process of the lowest policy
+  (``SCHED_IDLE``) pinned to the loop's core busy-waits whenever the loop sleeps, so the core
+  never goes idle between ticks: on this virtual machine an idle core (its virtual CPU
+  halted) made the next tick's compute slower (measured here, 8-s runs of ``spheresim run`` at
+  1 kHz interleaved with and without it: in 9 of 10 pairs a lower p99, 85-202 µs against
+  140-425 µs, and in 4 of 4 a lower p50, 61-78 against 85-166 µs; the classic remedy,
+  ``/dev/cpu_dma_latency``, does nothing here, the guest having no cpuidle driver). The loop
+  preempts it at once (a real-time thread before any normal one), the kernel's real-time
+  budget is untouched (the spinner is not real-time), it is paused while the floor's empty
+  loop runs (under ``SCHED_OTHER``, where it would take slices), ended with the environment,
+  and ends itself within ~0.1 s when the loop's process is gone. It costs the core's idle
+  time, as busy-waiting pacing would.
 
 :func:`sleeping_pacing` tells the pacings apart, :class:`RealTimeEnvironment` applies and
 restores; its :attr:`report` says what was used (the run report's ``realtime``).
@@ -27,12 +39,32 @@ from __future__ import annotations
 import contextlib
 import gc
 import os
+import signal
+import subprocess
+import sys
 from dataclasses import dataclass, field
 
 from ..errors import InputError
 
 __all__ = ["AFFINITY_CHOICES", "SCHED_CHOICES", "RealTimeEnvironment", "default_spin_s",
            "fifo_permitted", "sleeping_pacing"]
+
+#: The idle spinner (module docstring): pinned to ``argv[1]``'s core at SCHED_IDLE, it spins
+#: and every ~0.1 s checks that its parent (the loop's process) is still there.
+_SPINNER = """
+import os, sys
+parent = os.getppid()
+os.sched_setaffinity(0, {int(sys.argv[1])})
+os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+print("ready", flush=True)
+n = 0
+while True:
+    n += 1
+    if n >= 1000000:
+        n = 0
+        if os.getppid() != parent:
+            break
+"""
 
 #: ``affinity`` choices: ``auto`` (pin where there are two cores or more), ``off``.
 AFFINITY_CHOICES: tuple[str, ...] = ("auto", "off")
@@ -60,12 +92,14 @@ class RealTimeEnvironment:
         Whether the pacing sleeps between ticks (``spin_s`` at most half a period).
     helpers : list of int
         Process or thread ids (Linux tids) of the loop's helpers, put on the other cores.
+    idle_spinner : bool
+        Start the idle spinner where it applies (``SCHED_FIFO`` on a pinned core).
 
     Attributes
     ----------
     report : dict
         ``gc``, ``affinity`` (``loop_cpus``, ``helper_cpus`` or why not), ``sched`` (the
-        policy used and why), filled on entry.
+        policy used and why), ``idle_spinner`` (used, its pid, or why not), filled on entry.
     """
 
     gc_off: bool = True
@@ -73,6 +107,7 @@ class RealTimeEnvironment:
     sched: str = "auto"
     sleeping: bool = False
     helpers: list = field(default_factory=list)
+    idle_spinner: bool = True
     report: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -90,6 +125,7 @@ class RealTimeEnvironment:
         self._cpus: set | None = None
         self._helper_cpus: dict = {}
         self._policy: tuple | None = None
+        self._spinner: subprocess.Popen | None = None
 
     def add_helper(self, ident: int | None) -> None:
         """A process id or a thread's ``native_id`` to move off the loop's core."""
@@ -108,7 +144,47 @@ class RealTimeEnvironment:
             rep["gc"] = "on"
         rep["affinity"] = self._pin()
         rep["sched"] = self._schedule()
+        rep["idle_spinner"] = self._start_spinner()
         return self
+
+    @property
+    def spinner_pid(self) -> int | None:
+        """The idle spinner's process id (None: not running)."""
+        return self._spinner.pid if self._spinner is not None else None
+
+    def _start_spinner(self) -> dict:
+        if not self.idle_spinner:
+            return {"used": False, "why": "off (asked)"}
+        if self._policy is None or self._cpus is None:
+            return {"used": False, "why": "only with SCHED_FIFO on a pinned core"}
+        cpu = max(self._cpus)
+        try:
+            proc = subprocess.Popen([sys.executable, "-c", _SPINNER, str(cpu)],
+                                    stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                    stderr=subprocess.DEVNULL, close_fds=True)
+        except OSError as exc:
+            return {"used": False, "why": f"cannot start it: {exc}"}
+        assert proc.stdout is not None, "stdout=PIPE gives a pipe"
+        if proc.stdout.readline().strip() != b"ready":  # its policy or affinity refused
+            proc.kill()
+            proc.wait()
+            return {"used": False, "why": "SCHED_IDLE or the affinity not permitted"}
+        self._spinner = proc
+        return {"used": True, "pid": proc.pid, "cpu": cpu}
+
+    def _stop_spinner(self) -> None:
+        proc, self._spinner = self._spinner, None
+        if proc is None:
+            return
+        proc.kill()
+        proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()
+
+    def _signal_spinner(self, sig: int) -> None:
+        if self._spinner is not None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self._spinner.pid, sig)
 
     def _pin(self) -> dict:
         if self.affinity == "off":
@@ -160,17 +236,20 @@ class RealTimeEnvironment:
     @contextlib.contextmanager
     def normal_policy(self):
         """Inside the environment, run a block under the thread's normal policy (the floor's
-        empty loop busy-waits: never under SCHED_FIFO)."""
+        empty loop busy-waits: never under SCHED_FIFO), the idle spinner paused."""
         if self._policy is None:
             yield
             return
         os.sched_setscheduler(0, self._policy[0], self._policy[1])
+        self._signal_spinner(signal.SIGSTOP)  # it would take slices from a normal thread
         try:
             yield
         finally:
+            self._signal_spinner(signal.SIGCONT)
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(FIFO_PRIORITY))
 
     def __exit__(self, *exc) -> None:
+        self._stop_spinner()
         if self._policy is not None:
             try:
                 os.sched_setscheduler(0, self._policy[0], self._policy[1])
