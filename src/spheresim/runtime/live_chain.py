@@ -37,13 +37,12 @@ import math
 import numpy as np
 
 from ..control.shaping import AxisLimits, ReferenceShaper
-from ..cueing import LIVE_CUEING_MODES
 from ..errors import InputError
 from . import front_ring as fr
 from . import rtcore
 from .log import SOURCE_COLUMNS
 
-__all__ = ["LIVE_CUEING_MODES", "LiveChain"]
+__all__ = ["LiveChain"]
 
 
 #: Segments the playback's queue holds before it grows (a 100-Hz source keeps 1-2 queued).
@@ -244,15 +243,10 @@ class LiveChain:
         acceleration), valid until the next call: for the tick."""
         if not self.has_target:
             raise RuntimeError("LiveChain.reference before any sample")
-        sh = self.shaper
-        cap = sh.capability_exceeded
-        if cap.shape != (3,) or cap.dtype != np.bool_:  # (ReferenceShaper.step makes a new one)
-            cap = sh.capability_exceeded = np.zeros(3, dtype=bool)
         # starved: the compiled playback holds the last target, braking onto it within the
-        # shaping limits (the steady tick's same law)
-        if not rtcore.playback_point(self._pb, self._cur, self._segs, self._segdt, sh.row,
-                                     sh.state, sh.tolerance_rad, cap, self.q_target,
-                                     self.nominal_dt, t, self._ref):
+        # shaping limits (the steady tick's same law, on the same arguments)
+        if not rtcore.playback_point(self._pb, self._cur, self._segs, self._segdt,
+                                     *self.hold_args(), t, self._ref):
             raise InputError(f"live chain: the playback ran dry and cannot hold the last "
                              f"target {self.q_target.tolist()} (rad) for {self.nominal_dt!r} s; "
                              "expected finite angles and a positive interval")
@@ -263,11 +257,14 @@ class LiveChain:
         """Hold segments queued so far (the playback ran dry: a late or ended source)."""
         return int(self._pb[rtcore.PB_HOLDS])
 
-    def hold_args(self) -> tuple:
+    def hold_args(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray, float]:
         """The playback's hold for :func:`~.rtcore.tick_core`: the shaper's row, state,
         tolerance (rad) and flags, the last target (rad) and the hold's length (s)."""
         sh = self.shaper
-        return (sh.row, sh.state, sh.tolerance_rad, sh.capability_exceeded, self.q_target,
+        cap = sh.capability_exceeded
+        if cap.shape != (3,) or cap.dtype != np.bool_:  # (a foreign value: the law's own kind)
+            cap = sh.capability_exceeded = np.zeros(3, dtype=bool)
+        return (sh.row, sh.state, sh.tolerance_rad, cap, self.q_target,
                 float(self.info[fr.I_NOM]))
 
     def restart_playback_clock(self, t: float) -> None:

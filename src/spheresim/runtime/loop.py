@@ -583,9 +583,7 @@ class RealTimeLoop:
         a tick's time), and every ``_PUMP_EVERY`` ticks the front-end worker's events and
         statistics, and whether it is still there (a dead one is reported once; no more
         records: the watchdog parks)."""
-        sup = self.supervisor
-        if sup._path_asked is not None:
-            sup.plan_pending()
+        self.supervisor.plan_pending()  # (returns at once when no path was asked for)
         w = self._worker
         if w is None:
             return
