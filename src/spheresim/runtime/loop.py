@@ -26,7 +26,8 @@ Each tick, in this order:
 The numeric laws of steps 2-6 (the records' intake, the playback, the measured checks, the
 reference guard, the command limiter, the log row) are compiled (:mod:`~.rtcore`). With a real
 clock the run freezes and disables the garbage collector, pins the loop and its helpers to
-cores and takes SCHED_FIFO where permitted with sleeping pacing (:mod:`~.rtenv`), and can
+cores and takes SCHED_FIFO where permitted with sleeping pacing, with an idle spinner on the
+loop's core (:mod:`~.rtenv`), and can
 measure the floor, an empty paced loop, before and after (``floor_s``).
 
 Errors never end the run by surprise: an exception in the source, the live chain, the
