@@ -153,7 +153,7 @@ def test_sustained_force_is_followed_without_a_lasting_offset():
     n = 2000
     samples = flight([(0.0, 0.0, 0.0)] * n, [(3.0, 0.0, -G)] * n)
     want = np.array([0.0, -G, 3.0]) / math.hypot(G, 3.0)
-    fast = OptimalCueing(OptimalParams(tilt_error_integral_scale_deg_s=10.0))
+    fast = OptimalCueing(OptimalParams(tilt_error_integral_scale_deg_seconds=10.0))
     assert angle(run(fast, samples)[-1].felt_gravity_I, want) < math.radians(0.5)
     samples = flight([(0.0, 0.0, 0.0)] * 3 * n, [(3.0, 0.0, -G)] * 3 * n)
     tg = run(OptimalCueing(), samples)

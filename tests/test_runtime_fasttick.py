@@ -160,6 +160,18 @@ class _DequePlayback:
         return np.array([q0 + v0 * tau + 0.5 * a * tau * tau, r * (v0 + a * tau), r * r * a])
 
 
+def _queue(ch, dt, q0, qd0, qdd):
+    """Queue a segment ``(dt, q0, qd0, qdd)`` after the chain's others, as the records' intake
+    does (``front_ring.ring_ingest``; the ring grows as the intake's caller grows it)."""
+    pb = ch._pb
+    if int(pb[rtcore.PB_COUNT]) == ch._segdt.shape[0]:
+        ch._grow()
+    k = (int(pb[rtcore.PB_HEAD]) + int(pb[rtcore.PB_COUNT])) % ch._segdt.shape[0]
+    ch._segdt[k] = float(dt)
+    ch._segs[k] = (q0, qd0, qdd)
+    pb[rtcore.PB_COUNT] += 1.0
+
+
 @settings(max_examples=30, deadline=None)
 @given(st.lists(st.tuples(st.floats(0.002, 0.03), st.integers(0, 3), st.floats(0.9, 1.1)),
                 min_size=5, max_size=40), st.integers(0, 2**31 - 1))
@@ -190,7 +202,7 @@ def test_playback_ring_plays_what_the_deque_played(machine, plan, seed):
     t = 0.0
     for dt_seg, n_ticks, speed in plan:
         seg = rng.normal(size=(3, 3))
-        ch._push(dt_seg, seg[0], seg[1], seg[2])
+        _queue(ch, dt_seg, seg[0], seg[1], seg[2])
         ref.queue.append((dt_seg, seg))
         ch.speed = ref.speed = speed
         for _ in range(n_ticks):
@@ -212,7 +224,7 @@ def test_the_ring_grows_in_order_when_a_burst_fills_it(machine):
     ch._pb[rtcore.PB_CURDT] = 0.02
     K = ch._segdt.shape[0]
     for k in range(K + 5):
-        ch._push(0.01 + k * 1e-5, np.full(3, k), np.zeros(3), np.zeros(3))
+        _queue(ch, 0.01 + k * 1e-5, np.full(3, k), np.zeros(3), np.zeros(3))
     assert ch._segdt.shape[0] == 2 * K and ch._pb[rtcore.PB_COUNT] == K + 5
     head = int(ch._pb[rtcore.PB_HEAD])
     order = [ch._segs[(head + k) % (2 * K), 0, 0] for k in range(K + 5)]

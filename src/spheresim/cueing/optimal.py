@@ -28,7 +28,7 @@ The problem (per tilt axis, solved once per parameter set and sample period, cac
 
     Cost per sample, ``h [(e_w / s_w)^2 + k (e_f / s_f)^2 + k (i / s_i)^2 + (u / s_u)^2 +
     (x / s_x)^2]``, the scales ``s`` the parameters ``rotation_error_scale_deg_s``,
-    ``sf_direction_error_scale_deg``, ``tilt_error_integral_scale_deg_s``,
+    ``sf_direction_error_scale_deg``, ``tilt_error_integral_scale_deg_seconds``,
     ``cockpit_rate_scale_deg_s`` (effort) and ``tilt_scale_deg`` (the cockpit's tilt from
     upright; the rings turn without end, so the only reach to keep is away from the lock, which
     the limiter below handles). The vestibular models are sampled as the metric samples them
@@ -254,7 +254,7 @@ def axis_design(par: OptimalParams, dt_s: float, sf_weight: float, *,
                        math.radians(par.sf_direction_error_scale_deg),
                        math.radians(par.cockpit_rate_scale_deg_s),
                        math.radians(par.tilt_scale_deg),
-                       math.radians(par.tilt_error_integral_scale_deg_s)])
+                       math.radians(par.tilt_error_integral_scale_deg_seconds)])
     W = np.diag((np.array([1.0, float(sf_weight), 1.0, 1.0, float(sf_weight)])
                  / scales ** 2)[keep_rows])
     Q = h * C.T @ W @ C

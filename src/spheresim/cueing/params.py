@@ -168,7 +168,7 @@ class OptimalParams:
         Cockpit rate about a tilt axis (deg/s) of unit cost (effort).
     tilt_scale_deg : float
         Cockpit tilt from upright (deg) of unit cost (its return).
-    tilt_error_integral_scale_deg_s : float
+    tilt_error_integral_scale_deg_seconds : float
         Integral of the felt-force tilt error (deg s) of unit cost (no lasting offset).
     rate_correlation_time_s : float
         Correlation time of the aircraft's rates, modelled as first-order Gauss-Markov, s.
@@ -185,7 +185,7 @@ class OptimalParams:
     sf_direction_error_scale_deg: float = 5.0
     cockpit_rate_scale_deg_s: float = 1000.0
     tilt_scale_deg: float = 1000.0
-    tilt_error_integral_scale_deg_s: float = 100.0
+    tilt_error_integral_scale_deg_seconds: float = 100.0
     rate_correlation_time_s: float = 1.0
     sf_correlation_time_s: float = 0.3
     normalisation_prior_s: float = 2.0
@@ -266,7 +266,7 @@ _RULES: dict[str, dict[str, tuple[str, str]]] = {
         "sf_direction_error_scale_deg": ("positive", "a positive number (deg)"),
         "cockpit_rate_scale_deg_s": ("positive", "a positive number (deg/s)"),
         "tilt_scale_deg": ("positive", "a positive number (deg)"),
-        "tilt_error_integral_scale_deg_s": ("positive", "a positive number (deg s)"),
+        "tilt_error_integral_scale_deg_seconds": ("positive", "a positive number (deg s)"),
         "rate_correlation_time_s": ("positive", "a positive number (s)"),
         "sf_correlation_time_s": ("positive", "a positive number (s)"),
         "normalisation_prior_s": ("positive", "a positive number (s)"),

@@ -165,21 +165,6 @@ class LiveChain:
         self._segdt = np.concatenate([self._segdt[order], np.zeros(K)])
         pb[rtcore.PB_HEAD] = 0.0
 
-    def _slot(self) -> int:
-        """The ring slot after the queued segments (the ring grows if a burst filled it)."""
-        if int(self._pb[rtcore.PB_COUNT]) == self._segdt.shape[0]:
-            self._grow()
-        K = self._segdt.shape[0]
-        return (int(self._pb[rtcore.PB_HEAD]) + int(self._pb[rtcore.PB_COUNT])) % K
-
-    def _push(self, dt: float, q0, qd0, qdd) -> None:
-        """Queue a segment ``(dt, q0, qd0, qdd)`` after the others."""
-        k = self._slot()
-        self._segdt[k] = float(dt)
-        seg = self._segs[k]
-        seg[0], seg[1], seg[2] = q0, qd0, qdd
-        self._pb[rtcore.PB_COUNT] += 1.0
-
     # -- input -----------------------------------------------------------------------------------
     def ingest(self, anchor: np.ndarray | None = None) -> int:
         """Take the records published since the last call into the playback (one compiled
