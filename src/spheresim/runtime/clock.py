@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
 from ..errors import InputError
@@ -39,6 +40,10 @@ class Clock(Protocol):
     period_s: float
     #: Deadlines missed so far.
     missed: int
+
+    @property
+    def tick(self) -> int:
+        """Index ``k`` of the current tick (its time is ``k * period_s``)."""
 
     def start(self) -> None:
         """Set time zero (tick 0 is due now)."""
@@ -59,6 +64,8 @@ def _check_period(period_s: float) -> float:
     if not (math.isfinite(p) and 1e-6 <= p <= 10.0):
         raise InputError(f"period_s = {period_s!r}; expected a period between 1 µs and 10 s")
     return p
+
+
 
 
 class MonotonicClock:
@@ -84,6 +91,18 @@ class MonotonicClock:
         Largest lateness seen at a deadline, ns.
     t0_ns : int or None
         ``perf_counter_ns`` at :meth:`start` (the same clock in every process on Linux).
+    prefetch : callable or None
+        Called in the busy-wait before each deadline (with no argument; it must not raise):
+        once, when the sleep ends (``spin_s`` before the deadline): the loop takes the coming
+        tick's inputs and rehearses its tick, which brings the tick's code and data back into
+        the caches (below). A deadline it makes the clock miss counts as missed.
+
+    Notes
+    -----
+    On this project's virtual machine the caches keep nothing of a tick for a period: the
+    compiled steady tick takes 5 µs called back to back, 46-62 µs after 1 ms of busy-waiting
+    (the other tenants' work evicts it) and 8 µs when the wait before it is 10 µs. The
+    prefetch is what makes the tick start warm.
     """
 
     def __init__(self, period_s: float, *, spin_s: float = 2e-4, max_lag_s: float = 0.05) -> None:
@@ -94,6 +113,7 @@ class MonotonicClock:
             raise InputError(f"max_lag_s = {max_lag_s!r}; expected a positive number of seconds")
         self._period_ns = int(round(self.period_s * 1e9))
         self.spin_s = float(spin_s)
+        self.prefetch: Callable[[], None] | None = None
         self._spin_ns = int(spin_s * 1e9)
         self._max_lag_ns = int(max_lag_s * 1e9)
         self.t0_ns: int | None = None
@@ -143,20 +163,34 @@ class MonotonicClock:
         coarse = deadline - self._spin_ns - now
         if coarse > 0:
             time.sleep(coarse * 1e-9)
+        pre = self.prefetch
+        if pre is not None:
+            self._prefetch(pre, deadline)
         while time.perf_counter_ns() < deadline:
             pass
         return self._k * self.period_s
+
+    def _prefetch(self, pre, deadline: int) -> None:
+        """Run ``pre`` once, as soon as the sleep before ``deadline`` (ns) ends."""
+        pre()
+        late = time.perf_counter_ns() - deadline
+        if late > 0:  # the prefetch made this tick late: a miss like any other
+            self.missed += 1
+            self.max_late_ns = max(self.max_late_ns, late)
 
 
 class FakeClock:
     """A clock that advances instantly by one period per :meth:`wait_next`.
 
     ``now()`` is the current tick's time, so a whole run is deterministic. No deadline is ever
-    missed (``missed`` stays 0).
+    missed (``missed`` stays 0). A ``prefetch`` callable, as :class:`MonotonicClock`'s, is
+    called once in each :meth:`wait_next` (the fake-clock runs take the same path as the real
+    ones).
     """
 
     def __init__(self, period_s: float) -> None:
         self.period_s = _check_period(period_s)
+        self.prefetch: Callable[[], None] | None = None
         self._k = 0
         self.missed = 0
         self.skipped = 0
@@ -180,6 +214,8 @@ class FakeClock:
     def wait_next(self) -> float:
         """Wait for the next tick's deadline; return its scheduled time (s)."""
         self._k += 1
+        if self.prefetch is not None:
+            self.prefetch()
         return self._k * self.period_s
 
 

@@ -164,6 +164,11 @@ class Drive:
     def tick(self, t_s: float) -> None:
         """The loop's time is now ``t_s`` (s)."""
 
+    def between_ticks(self, t_next_s: float) -> None:
+        """After the tick's command, in the period's slack: the next tick is due at
+        ``t_next_s`` (s). A real drive has nothing to do; the simulated one moves its machine
+        there (what a real machine does by itself between two ticks)."""
+
     def write(self, v_cmd: np.ndarray) -> None:  # pragma: no cover - interface
         """Send three motor voltages (V, outer, middle, inner)."""
         raise NotImplementedError
@@ -264,6 +269,15 @@ class SimDrive(Drive):
                 self._v = lim.limit((0.0, 0.0, 0.0), x[0:3], x[3:6], x[6:9])
                 x[:] = self.plant.step(x, self._v, h, 1)
         self._t = float(t_s)
+
+    def between_ticks(self, t_next_s: float) -> None:
+        """Move the machine to the next tick's time ``t_next_s`` (s) under the command just
+        written, in the loop's slack: the next :meth:`tick` then has only what a late tick
+        adds to integrate (nothing, on time). The motion is the same as :meth:`tick`'s at the
+        next tick, integrated earlier: the feedback at ``t_next_s`` is the machine's state
+        there under the zero-order hold of this tick's command (a brake asked for meanwhile
+        acts from the next tick on, as a real drive's would)."""
+        self.tick(t_next_s)
 
     def _brake_limiter(self, h: float):
         from .limits import CommandLimiter

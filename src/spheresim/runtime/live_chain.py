@@ -77,6 +77,9 @@ class LiveChain:
         self.margin_s = float(jitter_margin_s)
         self._speed_tc = float(speed_time_constant_s)
         self.shaper = ReferenceShaper(limits)
+        #: The shaper's capability flags as the chain's compiled calls write them: the
+        #: chain's own array for the run (the shaper's Python step rebinds its attribute).
+        self.capability = np.zeros(3, dtype=bool)
         self.q_target = np.full(3, np.nan)
         self.source_fields = np.full(len(SOURCE_COLUMNS), np.nan)
         self.cursor, self.info = fr.new_cursor()
@@ -120,6 +123,12 @@ class LiveChain:
         reference)`` (:func:`~.rtcore.playback_advance`; no copies, for the steady tick: ask
         again each tick, the queue's arrays grow after a burst)."""
         return self._pb, self._cur, self._segs, self._segdt, self._ref
+
+    @property
+    def queue_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The playback queue's ``(segments, lengths)``: the two arrays a burst replaces
+        (:meth:`_grow`), which the steady tick therefore takes anew each tick."""
+        return self._segs, self._segdt
 
     def age(self, t: float) -> float:
         """Time since the last record's sample arrived (s); inf if none."""
@@ -184,7 +193,7 @@ class LiveChain:
             flags = fr.ring_ingest(ring.rows, ring.words, self.cursor, self.info, self._pb,
                                    self._cur, self._segs, self._segdt, self.shaper.row,
                                    self.shaper.state, self.shaper.tolerance_rad,
-                                   self.shaper.capability_exceeded, self.margin_s,
+                                   self.capability, self.margin_s,
                                    self._speed_tc, self.source_fields, self.q_target,
                                    self._local, self._local_w, ctl, anchor)
             if not flags & fr.F_FULL:
@@ -246,10 +255,7 @@ class LiveChain:
         """The playback's hold for :func:`~.rtcore.tick_core`: the shaper's row, state,
         tolerance (rad) and flags, the last target (rad) and the hold's length (s)."""
         sh = self.shaper
-        cap = sh.capability_exceeded
-        if cap.shape != (3,) or cap.dtype != np.bool_:  # (a foreign value: the law's own kind)
-            cap = sh.capability_exceeded = np.zeros(3, dtype=bool)
-        return (sh.row, sh.state, sh.tolerance_rad, cap, self.q_target,
+        return (sh.row, sh.state, sh.tolerance_rad, self.capability, self.q_target,
                 float(self.info[fr.I_NOM]))
 
     def restart_playback_clock(self, t: float) -> None:

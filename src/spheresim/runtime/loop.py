@@ -5,7 +5,9 @@ Each tick, in this order:
 
 1. the drive: ``tick(t)`` then ``read()`` (angles, rates, currents);
 2. operator commands waiting on the UDP command port; the front half's new records, shaped
-   into the playback by one compiled call (:meth:`~.live_chain.LiveChain.ingest`): the source's
+   into the playback by one compiled call (:meth:`~.live_chain.LiveChain.ingest`; with a real
+   clock taken just before the deadline, in the clock's prefetch, with the commands and a dry
+   run of the steady tick that brings its code and data back into the caches): the source's
    poll, the :class:`~.gate.SampleGate`, the cueing and the inverse kinematics
    (:class:`~.front_half.FrontHalf`) run in the front-end worker's process with a real clock
    (:mod:`~.front_worker`), in this tick just before with the fake clock; between samples the
@@ -15,11 +17,13 @@ Each tick, in this order:
 4. the controller (:func:`~spheresim.control.factory.make_controller`, designed for the
    sampled plant at the tick period) gives voltages, the command limiter clips them, and the
    drive gets them (or its brake when the supervisor is not driving, e.g. in e-stop) — steps
-   3-4 in the supervisor's steady states as one compiled call (:func:`~.rtcore.tick_core`);
+   3-4 in the supervisor's steady states as one compiled call (:func:`~.steady.steady_tick`);
    ``tick_us`` ends here;
 5. the intake (``intake_us``, outside ``tick_us``): a homing or parking path the tick asked
-   for (:meth:`~.supervisor.Supervisor.plan_pending`, most of a tick's time), and every 10
-   ticks the front-end worker's events and statistics (a pipe) and whether it is alive;
+   for (:meth:`~.supervisor.Supervisor.plan_pending`, most of a tick's time), every 10
+   ticks the front-end worker's events and statistics (a pipe) and whether it is alive, and
+   the drive's :meth:`~.drives.Drive.between_ticks` (the simulated machine moves to the next
+   tick's time under this tick's command: a real machine does that by itself);
 6. the log row is written into the log's preallocated ring (:func:`~.rtcore.write_row`) and
    sent with the events every 10 ms.
 
@@ -63,7 +67,7 @@ from ..cueing import DEFAULT_CUEING, LIVE_CUEING_MODES, OFFLINE_ONLY
 from ..errors import InputError
 from ..model.machine import Machine, load_machine
 from . import front_ring as fr
-from . import rtcore
+from . import rtcore, steady
 from ._blas import blas_single_thread
 from .clock import FakeClock, MonotonicClock, measure_floor
 from .commands import CommandPort, KeyboardCommands, check_token, new_token
@@ -128,6 +132,11 @@ class RunReport:
                "final_state": self.final_state}
         out.update(self.details)
         return out
+
+
+def _same(a: np.ndarray) -> np.ndarray:
+    """``a`` itself (the steady tick's handle on the run's own buffers)."""
+    return a
 
 
 def _copy_as(a: np.ndarray) -> np.ndarray:
@@ -372,6 +381,16 @@ class RealTimeLoop:
         if self._sim_drive is not None:
             x = self._sim_drive.x  # advanced in place: these views stay the drive's state
             self._fb_sim = DriveFeedback(x[0:3], x[3:6], x[6:9], 0.0, True)
+        #: The steady tick's run-long buffers in one handle (steady.SteadyBuffers): one
+        #: argument for numba's dispatcher instead of 23.
+        self._steady = self._steady_buffers(_same)[0] if self._fast else None
+        #: The clock's prefetch rehearses the steady tick on scratch copies of its buffers
+        #: (steady.rehearse): the handle, and the playback queue (regrown with the real one).
+        self._scratch = self._steady_buffers(_copy_as)[0] if self._fast else None
+        segs, segdt = self.chain.queue_arrays
+        self._scratch_queue = (segs.copy(), segdt.copy())
+        #: The tick time whose inputs the prefetch took (NaN: none; the tick takes its own).
+        self._inputs_at = math.nan
 
     # -- operator commands -----------------------------------------------------------------------
     def command(self, command: str, reason: str = "api") -> str:
@@ -439,7 +458,7 @@ class RealTimeLoop:
 
     # -- the tick --------------------------------------------------------------------------------
     def _tick(self, t: float) -> None:
-        sup, chain, drive = self.supervisor, self.chain, self.drive
+        sup, drive = self.supervisor, self.drive
         fb = None
         sd = self._sim_drive  # the simulated drive itself: read only where the Python step runs
         sim = sd is not None
@@ -453,24 +472,25 @@ class RealTimeLoop:
             self._exceptions["drive"] = self._exceptions.get("drive", 0) + 1
             self._event(t, "exception", block="drive", error=repr(exc)[:300])
             sup.estop(f"drive failed: {exc!r}"[:200])
-        self._inputs(t)
+        self._commands(t)  # (every tick: an e-stop is never later than without a prefetch)
+        if self._inputs_at != t:  # (else the clock's prefetch took the records just before)
+            self._records(t)
         # The steady tick: one compiled call (rtcore.tick_core) does what the supervisor's
         # step, the playback, the controller and the limiter would, wherever the supervisor's
         # program says its state allows and nothing is waiting for the Python step (an e-stop,
         # a command, a resync, a replaced block); it hands anything else back.
-        if (exchanged and self._fast and sup.program[0] != 0.0 and not sup.requests_pending
-                and chain.epoch == sup.program_epoch and "step" not in sup.__dict__
-                and "step" not in self.ctl.__dict__):
-            fbx = None
-            if sd is not None:
-                fbx = sd.x
-            elif fb is not None and fb.ok and not fb.status:
+        # (The program's kind and the chain's epoch are checked inside the compiled call.)
+        if (exchanged and self._fast and not sup.requests_pending
+                and "step" not in sup.__dict__ and "step" not in self.ctl.__dict__):
+            ready = sd is not None  # the handle's fbx is the simulated drive's state itself
+            if not ready and fb is not None and fb.ok and not fb.status:
                 parts = (fb.angles, fb.rates, fb.currents)
                 if all(type(a) is np.ndarray and a.shape == (3,) for a in parts):
                     fbx = self._fbx  # (anything else: the step converts it, or refuses it)
                     fbx[0:3], fbx[3:6], fbx[6:9] = parts
-            if fbx is not None:
-                code = self._fast_step(t, fbx)
+                    ready = True
+            if ready:
+                code = self._fast_step(t)
                 if code >= 0:
                     self._fast_send(t, code, fb)
                     return
@@ -486,17 +506,56 @@ class RealTimeLoop:
                 sup.estop(f"drive failed: {exc!r}"[:200])
         self._control(t, fb)
 
-    def _fast_step(self, t: float, fbx: np.ndarray) -> int:
-        """The compiled steady tick on this tick's feedback (:func:`~.rtcore.tick_core`)."""
-        sup, ctl = self.supervisor, self.ctl
+    def _steady_buffers(self, each) -> tuple[steady.SteadyBuffers, dict[str, np.ndarray]]:
+        """The steady tick's handle on the loop's, the supervisor's, the controller's and the
+        live chain's run-long buffers, each passed through ``each`` (:func:`_same` for the
+        run's own; :func:`_copy_as` for the warm-up's copies of the same kinds), and the
+        arrays it holds by field name."""
+        sup, chain, ctl = self.supervisor, self.chain, self.ctl
         gp, gs, greq, gout = self._guard_arrays
         cp, counts = self._limiter_arrays
-        chain = self.chain
-        pb, cur, segs, segdt, ref = chain.playback_arrays
-        return rtcore.tick_core(sup.program, sup.home, sup.program_path, sup.program_soft,
-                                sup.trip, fbx, sup.feedback_buffer, gp, gs, greq, gout, pb,
-                                cur, segs, segdt, ref, ctl.row, ctl.state, self._vraw, cp,
-                                counts, self._vfast, t, *chain.hold_args())
+        pb, cur, _segs, _segdt, ref = chain.playback_arrays
+        sh = chain.shaper
+        fbx = self._sim_drive.x if self._sim_drive is not None else self._fbx
+        arrays = dict(prog=sup.program, trip=sup.trip, x=sup.feedback_buffer, fbx=fbx, gp=gp,
+                      gs=gs, req=greq, gout=gout, pb=pb, cur=cur, live=ref, crow=ctl.row,
+                      cstate=ctl.state, vraw=self._vraw, cp=cp, counts=counts, v=self._vfast,
+                      srow=sh.row, sstate=sh.state, scap=chain.capability, qtgt=chain.q_target,
+                      info=chain.info)
+        held = {k: each(a) for k, a in arrays.items()}
+        return steady.new_buffers(stol=sh.tolerance_rad, **held), held
+
+    def _fast_step(self, t: float) -> int:
+        """The compiled steady tick on this tick's feedback (already in the handle's ``fbx``:
+        the simulated drive's state, or :attr:`_fbx`): :func:`~.steady.steady_tick`."""
+        sup = self.supervisor
+        segs, segdt = self.chain.queue_arrays
+        return steady.steady_tick(self._steady, sup.home, sup.program_path, sup.program_soft,
+                                  segs, segdt, t)
+
+    def _prefetch(self) -> None:
+        """The clock's prefetch before each deadline (:class:`~.clock.MonotonicClock`): the
+        operator's commands (the tick polls them again), the front half's records for the
+        coming tick (:meth:`_records`; the tick then skips them) and a dry run of the steady
+        tick at its time on scratch copies of its state (:func:`~.steady.rehearse`), so that
+        the tick finds its code and buffers in the caches. The dry run never raises: it is
+        not the tick's work, and the tick does it again for real."""
+        clock = self.clock
+        t = clock.tick * clock.period_s
+        self._commands(t)
+        if self._inputs_at != t:
+            self._inputs_at = t
+            self._records(t)
+        try:
+            sup = self.supervisor
+            segs, segdt = self.chain.queue_arrays
+            ssegs, ssegdt = self._scratch_queue
+            if ssegs.shape != segs.shape:  # the real queue grew after a burst
+                ssegs, ssegdt = self._scratch_queue = (segs.copy(), segdt.copy())
+            steady.rehearse(self._steady, self._scratch, sup.home, sup.program_path,
+                            sup.program_soft, segs, segdt, ssegs, ssegdt, t)
+        except Exception:  # noqa: BLE001 - a dry run's failure changes nothing of the run
+            pass
 
     def _fast_out(self, t: float, mode: str) -> SupervisorOutput:
         """Bring the supervisor's bookkeeping to where its step would have left it; the
@@ -547,10 +606,8 @@ class RealTimeLoop:
             return "hold" if p[rtcore.PR_HOLDING] != 0.0 else "live"
         return "hold-home"
 
-    def _inputs(self, t: float) -> None:
-        """The tick's inputs before its command: operator commands (every ESTOP first), the
-        front half when it runs in this process, and the front half's new records."""
-        chain = self.chain
+    def _commands(self, t: float) -> None:
+        """The operator's commands the command port's reader forwarded (every ESTOP first)."""
         port = self.port
         if port is not None:  # what its reader process forwarded: every ESTOP first
             try:
@@ -565,8 +622,11 @@ class RealTimeLoop:
                         self._event(t, "udp_command", command=word, sender=sender)
             except Exception as exc:
                 self._block_error(t, "command port", exc)
-        # The front half: here only when it runs in this process (else in its worker, which
-        # wrote its records into the ring meanwhile).
+
+    def _records(self, t: float) -> None:
+        """The front half when it runs in this process (else in its worker, which wrote its
+        records into the ring meanwhile), and its new records into the playback."""
+        chain = self.chain
         half = self.front_half
         if half is not None:
             half.step(t)
@@ -822,18 +882,19 @@ class RealTimeLoop:
         # The steady tick, on copies (compiling it takes seconds without numba's cache), with
         # a path and a soft start as the run's will be.
         assert path.packed is not None and soft.packed is not None, "ruckig's plans pack"
-        prog = sup.program.copy()
-        for kind, hp, sp in ((rtcore.K_PARKED, sup.program_path, sup.program_soft),
-                             (rtcore.K_PATH, path.packed, soft.packed)):
-            prog[rtcore.PR_KIND] = kind
-            arrays = [_copy_as(a) for a in (*self._guard_arrays, *self.chain.playback_arrays,
-                                            *self._limiter_arrays)]
-            gp, gs, greq, gout, pb, cur, segs, segdt, live, cp, counts = arrays
-            srow, sstate, stol, scap, qtgt, hold_dt = self.chain.hold_args()
-            rtcore.tick_core(prog, np.zeros(3), hp, sp, sup.trip, np.zeros(9), np.zeros(9), gp,
-                             gs, greq, gout, pb, cur, segs, segdt, live, self.ctl.row,
-                             self.ctl.state.copy(), np.zeros(3), cp, counts, np.zeros(3), 0.0,
-                             srow, sstate.copy(), stol, scap.copy(), qtgt.copy(), hold_dt)
+        if self._steady is not None:
+            b, held = self._steady_buffers(_copy_as)  # the run's kinds, on copies
+            segs, segdt = (_copy_as(a) for a in self.chain.queue_arrays)
+            prog = held["prog"]
+            for kind, hp, sp in ((rtcore.K_PARKED, sup.program_path, sup.program_soft),
+                                 (rtcore.K_PATH, path.packed, soft.packed)):
+                prog[rtcore.PR_KIND] = kind
+                prog[rtcore.PR_EPOCH] = held["info"][fr.I_EPOCH]
+                steady.steady_tick(b, sup.home, hp, sp, segs, segdt, 0.0)
+            if self._scratch is not None:  # and the clock's prefetch (self._prefetch)
+                ssegs, ssegdt = self._scratch_queue
+                steady.rehearse(b, self._scratch, sup.home, sup.program_path,
+                                sup.program_soft, segs, segdt, ssegs, ssegdt, 0.0)
 
     def run(self, duration_s: float | None = None, *, max_end_s: float = 600.0) -> RunReport:
         """Run until ``duration_s`` (s of loop time; None: until ``quit``), then park.
@@ -943,10 +1004,14 @@ class RealTimeLoop:
             env.__enter__()  # left in the finally below, whatever happens
             sys.setswitchinterval(2e-4)
         interrupts = 0
+        prefetching = False
         try:
             if real and self.floor_s is not None:
                 floor["before"] = self._floor(env)
             wall0 = time.perf_counter()  # after gc.collect(), which takes long in a big process
+            prefetching = self._scratch is not None and hasattr(clock, "prefetch")
+            if prefetching:
+                clock.prefetch = self._prefetch
             clock.start()
             if self._worker is not None:  # the worker's source plays on the loop's clock
                 t0_ns = getattr(clock, "t0_ns", None)
@@ -973,6 +1038,9 @@ class RealTimeLoop:
                     tick_us = (c1 - c0) * 1e-3
                     try:
                         self._intake(t)
+                        # the simulated machine moves on to the next tick in the slack, as a
+                        # real one would by itself (its integration is not the tick's work)
+                        self.drive.between_ticks((clock.tick + 1) * clock.period_s)
                     except Exception as exc:
                         self._last_resort(t, exc)
                     intake_us = (time.perf_counter_ns() - c1) * 1e-3
@@ -1031,6 +1099,8 @@ class RealTimeLoop:
                     pass
                 floor["after"] = self._floor(env)
         finally:
+            if prefetching:
+                clock.prefetch = None  # (the clock outlives the run: no bound method left)
             if env is not None:
                 sys.setswitchinterval(old_switch)
                 env.__exit__(None, None, None)
@@ -1076,7 +1146,8 @@ class RealTimeLoop:
                              **{m: int(n) for m, n in zip(MODES, self._fast_modes, strict=True)
                                 if n}},
         }
-        details["realtime"] = (dict(env.report, switch_interval_s=2e-4) if env is not None else
+        details["realtime"] = (dict(env.report, switch_interval_s=2e-4, prefetch=prefetching)
+                               if env is not None else
                                {"used": False, "why": "fake clock" if not real else
                                 "realtime_tweaks=False"})
         if floor:

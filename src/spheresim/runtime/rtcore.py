@@ -574,16 +574,18 @@ K_NONE, K_PATH, K_READY, K_PARKED, K_ENGAGED = 0, 1, 2, 3, 4
 #: kind, the mode code it flies (``states.MODES``; for a path), the tick period (s), the
 #: watchdog and park-after times (s), the settle timeout (s), the tracking-error limit (rad),
 #: the at-home tolerances (rad, rad/s), the time the state began (s), whether the watchdog
-#: holds (1.0), whether a soft start runs (1.0).
+#: holds (1.0), whether a soft start runs (1.0), the live chain's epoch the program was set
+#: for (a record of another epoch needs the Python step: :func:`~.steady.steady_tick`).
 PROGRAM_FIELDS: tuple[str, ...] = ("kind", "mode", "h", "watchdog_s", "park_after_s",
                                    "settle_s", "track_rad", "home_tol_rad", "home_tol_rad_s",
-                                   "since", "holding", "soft")
+                                   "since", "holding", "soft", "epoch")
 _PR = {n: k for k, n in enumerate(PROGRAM_FIELDS)}
 PR_KIND, PR_MODE, PR_H, PR_WD, PR_PARK = (_PR["kind"], _PR["mode"], _PR["h"], _PR["watchdog_s"],
                                           _PR["park_after_s"])
 PR_SETTLE, PR_TRACK, PR_HTOL, PR_HRTOL = (_PR["settle_s"], _PR["track_rad"],
                                           _PR["home_tol_rad"], _PR["home_tol_rad_s"])
-PR_SINCE, PR_HOLDING, PR_SOFT = _PR["since"], _PR["holding"], _PR["soft"]
+PR_SINCE, PR_HOLDING, PR_SOFT, PR_EPOCH = (_PR["since"], _PR["holding"], _PR["soft"],
+                                         _PR["epoch"])
 #: What :func:`tick_core` returns below zero: the Python tick must do this tick (nothing of
 #: the tick's state was changed, but for the playback, whose advance is idempotent in ``t``),
 #: or, for ``TICK_BAD_COMMAND``, finish it from the controller's failure on (the guard and the

@@ -338,7 +338,7 @@ class Supervisor:
                 "park_after_s": c.park_after_s, "settle_s": c.settle_timeout_s,
                 "track_rad": c.max_tracking_error_rad, "home_tol_rad": c.home_tolerance_rad,
                 "home_tol_rad_s": c.home_rate_tolerance_rad_s, "since": 0.0, "holding": 0.0,
-                "soft": 0.0}
+                "soft": 0.0, "epoch": -1.0}
         self.program = np.array([prog[f] for f in rtcore.PROGRAM_FIELDS], dtype=float)
         self._no_path = np.zeros((3, rtcore.HP_WIDTH))
         self._no_soft = np.zeros((3, rtcore.SS_WIDTH))
@@ -717,6 +717,7 @@ class Supervisor:
                 kind, p[rtcore.PR_SOFT] = rtcore.K_ENGAGED, 1.0
                 self.program_soft = self._soft.packed
         self.program_epoch = chain.epoch if chain is not None else -1
+        p[rtcore.PR_EPOCH] = self.program_epoch
         p[rtcore.PR_KIND] = kind
 
     def _step(self, t: float, fb, chain=None, live=None) -> SupervisorOutput:

@@ -1,0 +1,164 @@
+"""The steady tick's handle (runtime/steady.py), its rehearsal, the clocks' prefetch and the
+simulated drive's motion between ticks.
+
+- The handle holds its owners' own arrays (the same memory) through a whole run, from homing
+  to parked: a buffer an owner replaced would leave the compiled tick flying stale data.
+- The rehearsal (the clock's prefetch) writes none of the run's buffers and computes, on its
+  scratch copies, the very command the real tick then computes, tick after tick.
+- The prefetch runs once per deadline; one that makes the tick late counts as a missed
+  deadline (the prefetch cannot hide lateness).
+- The simulated machine moved in the slack (``between_ticks``) is the machine integrated at
+  the next tick, on time and late.
+No timing is asserted."""
+
+import math
+import time
+
+import numba as nb
+import numpy as np
+
+from spheresim.runtime import FakeClock, PacedTraceSource, RealTimeLoop, SupervisorConfig, steady
+from spheresim.runtime.clock import MonotonicClock
+from spheresim.runtime.drives import SimDrive
+from spheresim.runtime.loop import _same
+from spheresim.sources.base import FlightTrace, euler321_to_R
+
+FAST = SupervisorConfig(soft_start_s=0.5, resume_soft_start_s=0.3, home_rate_fraction=1.0,
+                        home_accel_fraction=0.5)
+
+
+def _trace(duration_s=4.0, rate_hz=100.0):
+    from spheresim.sources.csv_source import body_rates_from_orientation
+
+    t = np.arange(0.0, duration_s + 1e-9, 1.0 / rate_hz)
+    roll = 0.5 * np.sin(0.9 * t)
+    pitch = 0.3 * np.sin(0.7 * t)
+    R = euler321_to_R(roll, pitch, 0 * t)
+    return FlightTrace(t_s=t, R_nb=R, euler_rad=np.c_[roll, pitch, 0 * t],
+                       omega_body_rad_s=body_rates_from_orientation(t, R), name="synthetic")
+
+
+@nb.njit
+def _addresses(b):
+    return (b.prog.ctypes.data, b.trip.ctypes.data, b.x.ctypes.data, b.fbx.ctypes.data,
+            b.gp.ctypes.data, b.gs.ctypes.data, b.req.ctypes.data, b.gout.ctypes.data,
+            b.pb.ctypes.data, b.cur.ctypes.data, b.live.ctypes.data, b.crow.ctypes.data,
+            b.cstate.ctypes.data, b.vraw.ctypes.data, b.cp.ctypes.data, b.counts.ctypes.data,
+            b.v.ctypes.data, b.srow.ctypes.data, b.sstate.ctypes.data, b.scap.ctypes.data,
+            b.qtgt.ctypes.data, b.info.ctypes.data)
+
+
+@nb.njit
+def _command(b):
+    return b.v.copy()
+
+
+def _loop(machine, duration_s=4.0):
+    return RealTimeLoop(PacedTraceSource(_trace(duration_s)), machine, clock=FakeClock(1e-3),
+                        keyboard=False, supervisor_config=FAST)
+
+
+def test_the_handle_holds_its_owners_own_arrays_through_a_run(machine):
+    loop = _loop(machine)
+    rep = loop.run(3.0)
+    assert rep.final_state == "parked"
+    assert {"homing", "engaged", "parking"} <= {tr[2] for tr in rep.transitions}
+    assert loop.fast_ticks > 0.9 * rep.ticks  # the handle flew the run
+    _, owners = loop._steady_buffers(_same)  # the owners' arrays now, by field
+    fields = [f for f in steady.STEADY_FIELDS if f != "stol"]
+    held = dict(zip(fields, _addresses(loop._steady), strict=True))
+    moved = [f for f in fields if held[f] != owners[f].ctypes.data]
+    assert not moved, moved
+
+
+def test_the_rehearsal_writes_nothing_real_and_finds_the_real_command(machine, monkeypatch):
+    loop = _loop(machine)
+    checked = {"n": 0, "codes": set()}
+    real_step = RealTimeLoop._fast_step
+
+    def step(self, t):
+        sup = self.supervisor
+        segs, segdt = self.chain.queue_arrays
+        _, owners = self._steady_buffers(_same)
+        before = {k: a.copy() for k, a in owners.items()}
+        q_before = (segs.copy(), segdt.copy())
+        ssegs, ssegdt = self._scratch_queue
+        code_r = steady.rehearse(self._steady, self._scratch, sup.home, sup.program_path,
+                                 sup.program_soft, segs, segdt, ssegs, ssegdt, t)
+        changed = [k for k, a in owners.items()
+                   if not np.array_equal(a, before[k], equal_nan=True)]
+        assert not changed, (t, changed)
+        assert np.array_equal(segs, q_before[0]) and np.array_equal(segdt, q_before[1])
+        code = real_step(self, t)
+        assert code == code_r, t
+        if code >= 0:  # the scratch's command is the real tick's, bit for bit
+            assert np.array_equal(_command(self._scratch), self._vfast), t
+        checked["n"] += 1
+        checked["codes"].add(code)
+        return code
+
+    monkeypatch.setattr(RealTimeLoop, "_fast_step", step)
+    rep = loop.run(2.5)
+    assert rep.final_state == "parked"
+    assert checked["n"] > 2000
+    assert len(checked["codes"] - {-1}) >= 3  # homing, soft start, live, parking: modes
+
+
+def test_the_prefetch_runs_once_per_deadline():
+    clock = MonotonicClock(2e-3, spin_s=1e-3)
+    calls = []
+    clock.prefetch = lambda: calls.append((clock.tick, time.perf_counter_ns()))
+    clock.start()
+    for _ in range(20):
+        clock.wait_next()
+    ticks = [k for k, _ in calls]
+    assert len(ticks) == len(set(ticks))  # at most once per deadline, in the wait for it
+    assert ticks and set(ticks) <= set(range(1, 21))
+
+
+def test_a_prefetch_that_makes_the_tick_late_is_a_missed_deadline():
+    clock = MonotonicClock(1e-3, spin_s=5e-4, max_lag_s=1.0)
+
+    def slow():  # three periods: every tick it runs before is late
+        end = time.perf_counter_ns() + 3_000_000
+        while time.perf_counter_ns() < end:
+            pass
+
+    runs = []
+    clock.prefetch = lambda: (runs.append(1), slow())
+    clock.start()
+    for _ in range(5):
+        clock.wait_next()
+    assert runs  # (a wait that starts late has no slack for a prefetch)
+    assert clock.missed >= len(runs)
+    assert clock.max_late_ns >= 2_000_000
+
+
+def test_the_fake_clock_calls_its_prefetch_once_per_tick():
+    clock = FakeClock(1e-3)
+    seen = []
+    clock.prefetch = lambda: seen.append(clock.tick)
+    clock.start()
+    for _ in range(4):
+        clock.wait_next()
+    assert seen == [1, 2, 3, 4]
+
+
+def test_the_machine_moved_between_ticks_is_the_machine_integrated_at_the_tick(machine):
+    h = 1e-3
+    a, b = SimDrive(machine), SimDrive(machine)
+    rng = np.random.default_rng(3)
+    a.tick(0.0)
+    b.tick(0.0)
+    k = 0
+    for step in range(40):
+        v = rng.uniform(-20, 20, 3)
+        a.write(v)
+        b.write(v)
+        late = 1 + (step % 7 == 3) * 3  # now and then a late tick: 4 periods
+        k += late
+        b.between_ticks((k - late + 1) * h)  # the slack moves it to the tick that was due
+        a.tick(k * h)
+        b.tick(k * h)
+        assert np.allclose(a.x, b.x, rtol=0, atol=1e-12), step
+    assert math.isfinite(float(a.x.sum())) and np.abs(a.x[3:6]).max() > 1e-3  # it moved
