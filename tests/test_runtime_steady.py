@@ -107,25 +107,26 @@ def test_the_rehearsal_writes_nothing_real_and_finds_the_real_command(machine, m
 def test_the_prefetch_runs_once_per_deadline():
     clock = MonotonicClock(2e-3, spin_s=1e-3)
     calls = []
-    clock.prefetch = lambda: calls.append((clock.tick, time.perf_counter_ns()))
+    clock.prefetch = lambda left_ns: calls.append((clock.tick, left_ns))
     clock.start()
     for _ in range(20):
         clock.wait_next()
     ticks = [k for k, _ in calls]
     assert len(ticks) == len(set(ticks))  # at most once per deadline, in the wait for it
     assert ticks and set(ticks) <= set(range(1, 21))
+    assert all(left <= 1_000_000 for _, left in calls)  # after the sleep: in the spin window
 
 
 def test_a_prefetch_that_makes_the_tick_late_is_a_missed_deadline():
     clock = MonotonicClock(1e-3, spin_s=5e-4, max_lag_s=1.0)
 
-    def slow():  # three periods: every tick it runs before is late
+    def slow(_left_ns):  # three periods: every tick it runs before is late
         end = time.perf_counter_ns() + 3_000_000
         while time.perf_counter_ns() < end:
             pass
 
     runs = []
-    clock.prefetch = lambda: (runs.append(1), slow())
+    clock.prefetch = lambda left_ns: (runs.append(1), slow(left_ns))
     clock.start()
     for _ in range(5):
         clock.wait_next()
@@ -137,11 +138,11 @@ def test_a_prefetch_that_makes_the_tick_late_is_a_missed_deadline():
 def test_the_fake_clock_calls_its_prefetch_once_per_tick():
     clock = FakeClock(1e-3)
     seen = []
-    clock.prefetch = lambda: seen.append(clock.tick)
+    clock.prefetch = lambda left_ns: seen.append((clock.tick, left_ns))
     clock.start()
     for _ in range(4):
         clock.wait_next()
-    assert seen == [1, 2, 3, 4]
+    assert seen == [(k, 1_000_000) for k in (1, 2, 3, 4)]
 
 
 def test_the_machine_moved_between_ticks_is_the_machine_integrated_at_the_tick(machine):
@@ -162,3 +163,21 @@ def test_the_machine_moved_between_ticks_is_the_machine_integrated_at_the_tick(m
         b.tick(k * h)
         assert np.allclose(a.x, b.x, rtol=0, atol=1e-12), step
     assert math.isfinite(float(a.x.sum())) and np.abs(a.x[3:6]).max() > 1e-3  # it moved
+
+
+def test_a_tick_started_late_by_an_overslept_wait_is_a_missed_deadline(monkeypatch):
+    # The loop came in time (nothing between the waits), but the sleep overshot the deadline
+    # by 3 ms (a stalled host): the tick starts late, which is a miss, as much as a tick the
+    # loop arrives at late (which the clock counted before already).
+    from spheresim.runtime import clock as clock_module
+
+    real_sleep = time.sleep
+    monkeypatch.setattr(clock_module.time, "sleep", lambda s: real_sleep(s + 0.003))
+    clock = MonotonicClock(2e-3, spin_s=5e-4, max_lag_s=1.0)
+    clock.start()
+    n = 5
+    for _ in range(n):
+        clock.wait_next()
+    monkeypatch.undo()
+    assert clock.missed >= n - 1  # (the first wait may begin late: no sleep, counted too)
+    assert clock.max_late_ns >= 2_000_000

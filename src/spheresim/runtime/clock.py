@@ -68,6 +68,12 @@ def _check_period(period_s: float) -> float:
 
 
 
+#: How late a tick may start after its deadline, as a fraction of the period, and still count
+#: as on time (the busy-wait reads the clock every few tenths of a microsecond here, and a
+#: timer interrupt costs a few microseconds).
+LATE_TOLERANCE = 0.02
+
+
 class MonotonicClock:
     """Paces ticks on ``time.perf_counter_ns`` at absolute deadlines ``t0 + k * period``.
 
@@ -84,7 +90,9 @@ class MonotonicClock:
     Attributes
     ----------
     missed : int
-        Deadlines the loop arrived at late (including skipped ones).
+        Deadlines missed (including skipped ones): the loop arrived at the wait after its
+        deadline, or the tick started more than :data:`LATE_TOLERANCE` of a period after it
+        (the sleep overshot, the host stalled the spin, the prefetch overran).
     skipped : int
         Deadlines jumped over after a lag beyond ``max_lag_s`` (their ticks never ran).
     max_late_ns : int
@@ -92,10 +100,10 @@ class MonotonicClock:
     t0_ns : int or None
         ``perf_counter_ns`` at :meth:`start` (the same clock in every process on Linux).
     prefetch : callable or None
-        Called in the busy-wait before each deadline (with no argument; it must not raise):
-        once, when the sleep ends (``spin_s`` before the deadline): the loop takes the coming
-        tick's inputs and rehearses its tick, which brings the tick's code and data back into
-        the caches (below). A deadline it makes the clock miss counts as missed.
+        Called in the busy-wait before each deadline with the time left to it (ns; it must
+        not raise), once, when the sleep ends (``spin_s`` before the deadline): the loop takes
+        the coming tick's inputs and rehearses its tick, which brings the tick's code and data
+        back into the caches (below). A deadline it makes the clock miss counts as missed.
 
     Notes
     -----
@@ -112,8 +120,9 @@ class MonotonicClock:
         if not (isinstance(max_lag_s, (int, float)) and max_lag_s > 0):
             raise InputError(f"max_lag_s = {max_lag_s!r}; expected a positive number of seconds")
         self._period_ns = int(round(self.period_s * 1e9))
+        self._tolerance_ns = int(LATE_TOLERANCE * self._period_ns)
         self.spin_s = float(spin_s)
-        self.prefetch: Callable[[], None] | None = None
+        self.prefetch: Callable[[int], None] | None = None
         self._spin_ns = int(spin_s * 1e9)
         self._max_lag_ns = int(max_lag_s * 1e9)
         self.t0_ns: int | None = None
@@ -164,19 +173,17 @@ class MonotonicClock:
         if coarse > 0:
             time.sleep(coarse * 1e-9)
         pre = self.prefetch
-        if pre is not None:
-            self._prefetch(pre, deadline)
-        while time.perf_counter_ns() < deadline:
+        if pre is not None:  # (once, as soon as the sleep ends, with the time left, ns)
+            pre(deadline - time.perf_counter_ns())
+        while (now := time.perf_counter_ns()) < deadline:
             pass
-        return self._k * self.period_s
-
-    def _prefetch(self, pre, deadline: int) -> None:
-        """Run ``pre`` once, as soon as the sleep before ``deadline`` (ns) ends."""
-        pre()
-        late = time.perf_counter_ns() - deadline
-        if late > 0:  # the prefetch made this tick late: a miss like any other
+        # A tick that starts late although the loop came in time (the sleep overshot, the
+        # host stalled the spin, the prefetch overran) missed its deadline as well.
+        late = now - deadline
+        if late > self._tolerance_ns:
             self.missed += 1
             self.max_late_ns = max(self.max_late_ns, late)
+        return self._k * self.period_s
 
 
 class FakeClock:
@@ -184,13 +191,14 @@ class FakeClock:
 
     ``now()`` is the current tick's time, so a whole run is deterministic. No deadline is ever
     missed (``missed`` stays 0). A ``prefetch`` callable, as :class:`MonotonicClock`'s, is
-    called once in each :meth:`wait_next` (the fake-clock runs take the same path as the real
-    ones).
+    called once in each :meth:`wait_next` with a whole period left (the fake-clock runs take
+    the same path as the real ones).
     """
 
     def __init__(self, period_s: float) -> None:
         self.period_s = _check_period(period_s)
-        self.prefetch: Callable[[], None] | None = None
+        self._period_ns = int(round(self.period_s * 1e9))
+        self.prefetch: Callable[[int], None] | None = None
         self._k = 0
         self.missed = 0
         self.skipped = 0
@@ -215,7 +223,7 @@ class FakeClock:
         """Wait for the next tick's deadline; return its scheduled time (s)."""
         self._k += 1
         if self.prefetch is not None:
-            self.prefetch()
+            self.prefetch(self._period_ns)
         return self._k * self.period_s
 
 

@@ -87,6 +87,11 @@ __all__ = ["RealTimeLoop", "RunReport"]
 
 _HIST_BINS = 50_000  # 1 µs bins of the tick compute time; the last bin holds the rest
 _MAX_EXCEPTION_EVENTS = 20
+#: The time left before a deadline (ns) the clock's prefetch needs to take the coming tick's
+#: records (p99 ~100 µs cold here, with a sample to shape) and then to rehearse the tick
+#: (~50 µs cold); with less, the tick takes the records itself.
+_PREFETCH_RECORDS_NS = 200_000
+_PREFETCH_REHEARSAL_NS = 100_000
 _PUMP_EVERY = 10  # ticks between two reads of the front-end worker's events (outside tick_us)
 _STATE_CODE = {name: float(k) for k, name in enumerate(STATES)}
 _MODE_CODE = {name: float(k) for k, name in enumerate(MODES)}
@@ -533,19 +538,26 @@ class RealTimeLoop:
         return steady.steady_tick(self._steady, sup.home, sup.program_path, sup.program_soft,
                                   segs, segdt, t)
 
-    def _prefetch(self) -> None:
+    def _prefetch(self, slack_ns: int) -> None:
         """The clock's prefetch before each deadline (:class:`~.clock.MonotonicClock`): the
         operator's commands (the tick polls them again), the front half's records for the
         coming tick (:meth:`_records`; the tick then skips them) and a dry run of the steady
         tick at its time on scratch copies of its state (:func:`~.steady.rehearse`), so that
-        the tick finds its code and buffers in the caches. The dry run never raises: it is
-        not the tick's work, and the tick does it again for real."""
+        the tick finds its code and buffers in the caches; each only with the time for it
+        left before the deadline (``slack_ns``; the records otherwise wait for the tick, the
+        dry run is left out). The dry run never raises: it is not the tick's work, and the
+        tick does it again for real."""
         clock = self.clock
         t = clock.tick * clock.period_s
         self._commands(t)
+        if slack_ns < _PREFETCH_RECORDS_NS:
+            return
+        a = time.perf_counter_ns()
         if self._inputs_at != t:
             self._inputs_at = t
             self._records(t)
+        if slack_ns - (time.perf_counter_ns() - a) < _PREFETCH_REHEARSAL_NS:
+            return
         try:
             sup = self.supervisor
             segs, segdt = self.chain.queue_arrays
