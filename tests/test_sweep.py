@@ -136,13 +136,22 @@ def test_dask_gives_the_same_results(config, local, dask_executor):
     assert remote.designs == local.designs
 
 
-def test_optimiser_same_locally_and_on_dask(config, dask_executor):
-    a = optimize(config, executor=LocalExecutor())
-    b = optimize(config, executor=dask_executor)
-    assert a.x == b.x and a.cost == b.cost and a.nfev == b.nfev
+@pytest.fixture(scope="module")
+def optimum(config):
+    return optimize(config, executor=LocalExecutor())
+
+
+def test_optimiser_finds_a_settling_time_within_its_bounds(optimum):
+    a = optimum
     assert 0.6 <= a.x["controller.settling_time_s"] <= 1.6
     assert a.cost == pytest.approx(a.design["max_settling_time_s"] + 1000.0
                                    * a.design["unmet_goals"])
+
+
+@pytest.mark.slow  # the optimiser again on dask (20 s); the sweep's dask equality is default
+def test_optimiser_same_locally_and_on_dask(config, optimum, dask_executor):
+    a, b = optimum, optimize(config, executor=dask_executor)
+    assert a.x == b.x and a.cost == b.cost and a.nfev == b.nfev
 
 
 @pytest.mark.parametrize("text, match", [
