@@ -66,8 +66,6 @@ def _check_period(period_s: float) -> float:
     return p
 
 
-
-
 #: How late a tick may start after its deadline, as a fraction of the period, and still count
 #: as on time (the busy-wait reads the clock every few tenths of a microsecond here, and a
 #: timer interrupt costs a few microseconds).

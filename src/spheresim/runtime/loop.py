@@ -480,7 +480,7 @@ class RealTimeLoop:
         self._commands(t)  # (every tick: an e-stop is never later than without a prefetch)
         if self._inputs_at != t:  # (else the clock's prefetch took the records just before)
             self._records(t)
-        # The steady tick: one compiled call (rtcore.tick_core) does what the supervisor's
+        # The steady tick: one compiled call (steady.steady_tick) does what the supervisor's
         # step, the playback, the controller and the limiter would, wherever the supervisor's
         # program says its state allows and nothing is waiting for the Python step (an e-stop,
         # a command, a resync, a replaced block); it hands anything else back.
@@ -547,18 +547,18 @@ class RealTimeLoop:
         left before the deadline (``slack_ns``; the records otherwise wait for the tick, the
         dry run is left out). The dry run never raises: it is not the tick's work, and the
         tick does it again for real."""
-        clock = self.clock
-        t = clock.tick * clock.period_s
-        self._commands(t)
-        if slack_ns < _PREFETCH_RECORDS_NS:
-            return
-        a = time.perf_counter_ns()
-        if self._inputs_at != t:
-            self._inputs_at = t
-            self._records(t)
-        if slack_ns - (time.perf_counter_ns() - a) < _PREFETCH_REHEARSAL_NS:
-            return
-        try:
+        try:  # (it runs inside the clock's wait: nothing may escape into the loop from here)
+            clock = self.clock
+            t = clock.tick * clock.period_s
+            self._commands(t)  # (guarded itself, as the records)
+            if slack_ns < _PREFETCH_RECORDS_NS:
+                return
+            a = time.perf_counter_ns()
+            if self._inputs_at != t:
+                self._inputs_at = t
+                self._records(t)
+            if slack_ns - (time.perf_counter_ns() - a) < _PREFETCH_REHEARSAL_NS:
+                return
             sup = self.supervisor
             segs, segdt = self.chain.queue_arrays
             ssegs, ssegdt = self._scratch_queue
@@ -566,8 +566,8 @@ class RealTimeLoop:
                 ssegs, ssegdt = self._scratch_queue = (segs.copy(), segdt.copy())
             steady.rehearse(self._steady, self._scratch, sup.home, sup.program_path,
                             sup.program_soft, segs, segdt, ssegs, ssegdt, t)
-        except Exception:  # noqa: BLE001 - a dry run's failure changes nothing of the run
-            pass
+        except Exception:  # a dry run's failure changes nothing of the run (counted)
+            self._exceptions["prefetch"] = self._exceptions.get("prefetch", 0) + 1
 
     def _fast_out(self, t: float, mode: str) -> SupervisorOutput:
         """Bring the supervisor's bookkeeping to where its step would have left it; the
