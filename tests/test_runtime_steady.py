@@ -16,26 +16,12 @@ import time
 
 import numba as nb
 import numpy as np
+from test_runtime_io import FAST, trace  # the runtime tests' fast config and test flight
 
-from spheresim.runtime import FakeClock, PacedTraceSource, RealTimeLoop, SupervisorConfig, steady
+from spheresim.runtime import FakeClock, PacedTraceSource, RealTimeLoop, steady
 from spheresim.runtime.clock import MonotonicClock
 from spheresim.runtime.drives import SimDrive
 from spheresim.runtime.loop import _same
-from spheresim.sources.base import FlightTrace, euler321_to_R
-
-FAST = SupervisorConfig(soft_start_s=0.5, resume_soft_start_s=0.3, home_rate_fraction=1.0,
-                        home_accel_fraction=0.5)
-
-
-def _trace(duration_s=4.0, rate_hz=100.0):
-    from spheresim.sources.csv_source import body_rates_from_orientation
-
-    t = np.arange(0.0, duration_s + 1e-9, 1.0 / rate_hz)
-    roll = 0.5 * np.sin(0.9 * t)
-    pitch = 0.3 * np.sin(0.7 * t)
-    R = euler321_to_R(roll, pitch, 0 * t)
-    return FlightTrace(t_s=t, R_nb=R, euler_rad=np.c_[roll, pitch, 0 * t],
-                       omega_body_rad_s=body_rates_from_orientation(t, R), name="synthetic")
 
 
 @nb.njit
@@ -54,7 +40,7 @@ def _command(b):
 
 
 def _loop(machine, duration_s=4.0):
-    return RealTimeLoop(PacedTraceSource(_trace(duration_s)), machine, clock=FakeClock(1e-3),
+    return RealTimeLoop(PacedTraceSource(trace(duration_s)), machine, clock=FakeClock(1e-3),
                         keyboard=False, supervisor_config=FAST)
 
 
