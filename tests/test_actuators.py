@@ -195,7 +195,7 @@ def test_compiled_controllers_fly_a_servo_machine_as_the_python_blocks(bldc):
     from spheresim.pipeline.fly import fly
     from spheresim.sources import JSBSimSource, collect
 
-    trace = collect(JSBSimSource("knife-edge", duration_s=1.0))
+    trace = collect(JSBSimSource("knife-edge", duration_s=0.5))  # (the readable path is slow)
     for controller in ("computed-torque", "lqi"):
         fast = fly(trace, bldc, controller=controller, cueing="attitude")
         xs, vs = _readable_flight(trace, bldc, controller)

@@ -167,11 +167,15 @@ def _cmd_fly(args) -> int:
                          "jsbsim:NAME), not to a recording; cut the CSV instead")
     source = open_source(spec, **{k: v for k, v in kw.items() if v is not None})
     machine = load_machine(args.machine)
+    # The cueing file is checked before the source is flown (a bad key is refused at once).
+    from .cueing.params import load_cueing_params
+
+    cueing_params = load_cueing_params(args.cueing_config)
     out = prepare_dir(args.out, flag="--out", force=args.force)  # before the flight is run
     trace = collect(source, progress=not args.json)
     check_flyable(trace, where=spec)
     res = fly(trace, machine, cueing=args.cueing, controller=args.controller,
-              cueing_params=args.cueing_config, progress=not args.json)
+              cueing_params=cueing_params, progress=not args.json)
     res.to_csv(out / "trace.csv")
     summary = res.summary()
     summary["files"] = {"trace": "trace.csv", **plot_all(res, out)}
