@@ -93,7 +93,9 @@ def _realtime_line(out: dict) -> str:
     sch = rt["sched"]
     sp = rt.get("idle_spinner", {})
     sp_s = f"; idle spinner on CPU {sp['cpu']}" if sp.get("used") else ""
-    return f"real-time settings: gc {rt['gc']}; {aff_s}; {sch['policy']} ({sch['why']}){sp_s}"
+    pf_s = "; prefetch" if rt.get("prefetch") else ""
+    return (f"real-time settings: gc {rt['gc']}; {aff_s}; {sch['policy']} ({sch['why']})"
+            f"{sp_s}{pf_s}")
 
 
 def _floor_line(fl: dict) -> str:
