@@ -167,3 +167,26 @@ def test_a_tick_started_late_by_an_overslept_wait_is_a_missed_deadline(monkeypat
     monkeypatch.undo()
     assert clock.missed >= n - 1  # (the first wait may begin late: no sleep, counted too)
     assert clock.max_late_ns >= 2_000_000
+
+
+def test_the_prefetch_can_be_turned_off_and_the_ticks_then_take_their_own_records(machine):
+    on = RealTimeLoop(PacedTraceSource(trace(1.0)), machine, clock=FakeClock(1e-3),
+                      keyboard=False, supervisor_config=FAST)
+    off = RealTimeLoop(PacedTraceSource(trace(1.0)), machine, clock=FakeClock(1e-3),
+                       keyboard=False, supervisor_config=FAST, prefetch=False)
+    for loop in (on, off):
+        assert loop.run(0.5).final_state == "parked"
+    assert on._inputs_at > 0.5  # the prefetch took the records, up to the run's end
+    assert math.isnan(off._inputs_at) and off._scratch is None  # every tick took its own
+    assert on.clock.prefetch is None  # (and the clock keeps no bound method of the run)
+
+
+def test_run_offers_the_prefetch_switch():
+    import argparse
+
+    from spheresim.runtime.cli_run import add_run_parser
+
+    p = argparse.ArgumentParser()
+    add_run_parser(p.add_subparsers())
+    assert p.parse_args(["run", "--source", "jsbsim:loop"]).prefetch == "on"
+    assert p.parse_args(["run", "--source", "jsbsim:loop", "--prefetch", "off"]).prefetch == "off"

@@ -218,6 +218,10 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
                    help="measure an empty busy-waiting paced loop for the run's duration just "
                         "before and after it, and report its missed deadlines beside the "
                         "run's (auto: for runs of 10 s or more)")
+    p.add_argument("--prefetch", choices=["on", "off"], default="on",
+                   help="before each deadline, take the coming tick's records and rehearse "
+                        "its tick, so that it starts with its code and data in the caches "
+                        "(default on; docs/runtime.md)")
     p.set_defaults(func=cmd_run)
     return p
 
@@ -330,7 +334,8 @@ def cmd_run(args) -> int:
                                 drive_timeout_s=args.drive_timeout_ms * 1e-3),
                             clock=MonotonicClock(1.0 / args.rate_hz,
                                                  spin_s=args.spin_us * 1e-6),
-                            affinity=args.affinity, sched=args.sched, floor_s=floor_s)
+                            affinity=args.affinity, sched=args.sched, floor_s=floor_s,
+                            prefetch=args.prefetch == "on")
         report = loop.run(duration)
         out = report.to_json()
         out["cue_quality"] = (_cue_quality(log_path, machine) if log_path is not None else

@@ -248,8 +248,11 @@ class RealTimeLoop:
         compiled; default) instead of the Python block.
     fast_tick : bool
         Fly the supervisor's steady states (homing, parking, holding home, engaged: soft start,
-        live, hold) with one compiled call a tick (:func:`~.rtcore.tick_core`; default), the
-        Python step wherever anything else happens; False: the Python step on every tick.
+        live, hold) with one compiled call a tick (:func:`~.steady.steady_tick`; default),
+        the Python step wherever anything else happens; False: the Python step on every tick.
+    prefetch : bool
+        Before each deadline, take the coming tick's records and rehearse its steady tick
+        (the clock's prefetch; default, with the steady tick); False: the tick does it all.
     front_worker : bool or None
         Run the front half (the source's poll, the sample gate, the cueing and the inverse
         kinematics) in a worker process (:mod:`~spheresim.runtime.front_worker`), so no tick
@@ -271,7 +274,7 @@ class RealTimeLoop:
                  command_token: str | None = None, announce=None,
                  front_worker: bool | None = None, affinity: str = "auto",
                  sched: str = "auto", floor_s: float | None = None,
-                 fast_tick: bool = True) -> None:
+                 fast_tick: bool = True, prefetch: bool = True) -> None:
         from .front_worker import SourceFactory, source_from_spec
 
         if isinstance(source, str):
@@ -391,7 +394,8 @@ class RealTimeLoop:
         self._steady = self._steady_buffers(_same)[0] if self._fast else None
         #: The clock's prefetch rehearses the steady tick on scratch copies of its buffers
         #: (steady.rehearse): the handle, and the playback queue (regrown with the real one).
-        self._scratch = self._steady_buffers(_copy_as)[0] if self._fast else None
+        self._scratch = (self._steady_buffers(_copy_as)[0] if self._fast and prefetch
+                         else None)
         segs, segdt = self.chain.queue_arrays
         self._scratch_queue = (segs.copy(), segdt.copy())
         #: The tick time whose inputs the prefetch took (NaN: none; the tick takes its own).
