@@ -352,7 +352,11 @@ def test_a_udp_source_of_the_cli_is_bound_and_flown_in_the_worker(tmp_path):
         if sender.is_alive():
             sender.kill()
     assert report.details["front_half"] == "worker"
-    assert report.packets["received"] > 30 and report.packets["accepted"] > 30
+    # Received: JSBSim's datagrams reached the worker's socket. Accepted: how many depends on
+    # how often the worker got the CPU to poll (of the datagrams queued since its last poll
+    # the gate keeps the newest, the others are 'superseded': 23 of 191 once in CI with both
+    # cores busy), so no count is asserted, only that the accepted ones were flown.
+    assert report.packets["received"] > 30 and report.packets["accepted"] > 0
     states = [tr[2] for tr in report.transitions]
     assert "engaged" in states and report.final_state == "parked"
     assert "live" in set(loop.history()["mode"])
