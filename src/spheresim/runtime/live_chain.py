@@ -252,8 +252,10 @@ class LiveChain:
         return int(self._pb[rtcore.PB_HOLDS])
 
     def hold_args(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray, float]:
-        """The playback's hold for :func:`~.rtcore.tick_core`: the shaper's row, state,
-        tolerance (rad) and flags, the last target (rad) and the hold's length (s)."""
+        """The playback's hold for :func:`~.rtcore.playback_point` (the Python tick's
+        playback, :meth:`reference_into`): the shaper's row, state, tolerance (rad) and flags,
+        the last target (rad) and the hold's length (s). The steady tick reads the same
+        buffers through its handle (:mod:`~.steady`)."""
         sh = self.shaper
         return (sh.row, sh.state, sh.tolerance_rad, self.capability, self.q_target,
                 float(self.info[fr.I_NOM]))

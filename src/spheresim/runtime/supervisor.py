@@ -345,8 +345,6 @@ class Supervisor:
         #: The packed path and soft start the program flies (zeros when none).
         self.program_path = self._no_path
         self.program_soft = self._no_soft
-        #: The live chain's epoch the program was set for (a resync needs the Python step).
-        self.program_epoch = -1
 
     # -- thread-safe requests ------------------------------------------------------------------
     def estop(self, reason: str = "api") -> None:
@@ -716,8 +714,8 @@ class Supervisor:
             elif self._soft.packed is not None:
                 kind, p[rtcore.PR_SOFT] = rtcore.K_ENGAGED, 1.0
                 self.program_soft = self._soft.packed
-        self.program_epoch = chain.epoch if chain is not None else -1
-        p[rtcore.PR_EPOCH] = self.program_epoch
+        # the live chain's epoch the program is set for (a resync needs the Python step)
+        p[rtcore.PR_EPOCH] = chain.epoch if chain is not None else -1
         p[rtcore.PR_KIND] = kind
 
     def _step(self, t: float, fb, chain=None, live=None) -> SupervisorOutput:
