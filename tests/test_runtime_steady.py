@@ -190,3 +190,29 @@ def test_run_offers_the_prefetch_switch():
     add_run_parser(p.add_subparsers())
     assert p.parse_args(["run", "--source", "jsbsim:loop"]).prefetch == "on"
     assert p.parse_args(["run", "--source", "jsbsim:loop", "--prefetch", "off"]).prefetch == "off"
+
+
+def test_the_rewarm_before_the_clock_changes_nothing_of_the_run(machine, monkeypatch):
+    """The throwaway supervisor, the controller's steps and the log row of the rewarm leave
+    the run bit for bit the run without them (every log column but the measured tick time)."""
+    from spheresim.runtime.log import COLUMNS
+
+    real, calls, rows = RealTimeLoop._rewarm, [], []
+
+    def counted(self):
+        calls.append(self.supervisor.state)
+        real(self)
+
+    for rewarm in (counted, lambda self: None):
+        monkeypatch.setattr(RealTimeLoop, "_rewarm", rewarm)
+        loop = RealTimeLoop(PacedTraceSource(trace(2.0)), machine, clock=FakeClock(1e-3),
+                            keyboard=False, supervisor_config=FAST, record=True,
+                            controller="lqi")  # (a controller with a state: its integrators)
+        rep = loop.run(1.5)
+        assert rep.final_state == "parked"
+        rows.append(np.array(loop._rows))
+    assert calls == ["idle"]  # once, before the run's first tick
+    keep = [k for k, c in enumerate(COLUMNS) if c != "tick_us"]
+    assert rows[0].shape == rows[1].shape and rows[0].shape[0] > 2000
+    assert np.array_equal(rows[0][:, keep], rows[1][:, keep], equal_nan=True)
+    assert {"engaged", "parking"} <= {tr[2] for tr in rep.transitions}

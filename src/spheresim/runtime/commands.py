@@ -231,6 +231,7 @@ class CommandPort:
         lines = data.split(b"\n")
         self._partial = lines.pop()
         estops, others = [], []
+        stats = None
         for raw in lines:
             kind, _, rest = raw.decode("ascii", "replace").partition(" ")
             if kind == "E":
@@ -240,11 +241,13 @@ class CommandPort:
             elif kind == "R":
                 reason, _, sender = rest.partition(" ")
                 self.log.append((None, reason, sender.replace(" ", ":")))
-            elif kind == "S":
-                try:
-                    self._reader_stats = json.loads(rest)
-                except ValueError:
-                    pass
+            elif kind == "S":  # (cumulative counters: only the newest of a read is decoded;
+                stats = rest   # the first tick's read holds all those sent before the run)
+        if stats is not None:
+            try:
+                self._reader_stats = json.loads(stats)
+            except ValueError:
+                pass
         n = 0
         for i, rest in enumerate(estops):
             ip, port, reason = (rest.split(" ", 2) + ["", ""])[:3]

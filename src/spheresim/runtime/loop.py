@@ -92,6 +92,9 @@ _MAX_EXCEPTION_EVENTS = 20
 #: (~50 µs cold); with less, the tick takes the records itself.
 _PREFETCH_RECORDS_NS = 200_000
 _PREFETCH_REHEARSAL_NS = 100_000
+#: Steps of the throwaway supervisor in :meth:`RealTimeLoop._rewarm` (more than the 8 calls
+#: after which Python 3.11 specialises a function's bytecode).
+_REWARM_STEPS = 12
 _PUMP_EVERY = 10  # ticks between two reads of the front-end worker's events (outside tick_us)
 _STATE_CODE = {name: float(k) for k, name in enumerate(STATES)}
 _MODE_CODE = {name: float(k) for k, name in enumerate(MODES)}
@@ -912,6 +915,30 @@ class RealTimeLoop:
                 steady.rehearse(b, self._scratch, sup.home, sup.program_path,
                                 sup.program_soft, segs, segdt, ssegs, ssegdt, 0.0)
 
+    def _rewarm(self) -> None:
+        """Just before the clock starts: the Python tick's code once more, which the floor's
+        busy-waiting (a minute, in a long run) or anything else run since :meth:`_warm_up`
+        has evicted from the caches. The run's first ticks run the supervisor's Python step
+        (homing, then ready); in a cold process they took 1.3-1.5 ms, the run's longest.
+        Here a throwaway supervisor (the same class, so the same code and Python's
+        specialisations of it) flies those steps at rest at home, the controller steps and
+        is reset, and the log row is written into the loop's own buffer, which the first
+        tick overwrites. Nothing of the run's supervisor, drive or log is touched."""
+        sup = self.supervisor
+        at_rest = DriveFeedback(sup.home.copy(), np.zeros(3), np.zeros(3), 0.0, True)
+        x = np.zeros(9)
+        x[0:3] = sup.home
+        spare = Supervisor(self.machine, period_s=self.h, config=self.config)
+        spare.start("warm-up")
+        for k in range(_REWARM_STEPS):
+            t = k * self.h
+            out = spare.step(t, at_rest, None, None)
+            ref = Reference(q=out.q, qd=out.qd, qdd=out.qdd)
+            spare.limit_command(self.ctl.step(t, x, ref, self.h), out)
+            spare.plan_pending()
+        self.ctl.reset()
+        self._row(0.0, 0.0)
+
     def run(self, duration_s: float | None = None, *, max_end_s: float = 600.0) -> RunReport:
         """Run until ``duration_s`` (s of loop time; None: until ``quit``), then park.
 
@@ -1024,6 +1051,7 @@ class RealTimeLoop:
         try:
             if real and self.floor_s is not None:
                 floor["before"] = self._floor(env)
+            self._rewarm()
             wall0 = time.perf_counter()  # after gc.collect(), which takes long in a big process
             prefetching = self._scratch is not None and hasattr(clock, "prefetch")
             if prefetching:
