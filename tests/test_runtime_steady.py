@@ -216,3 +216,26 @@ def test_the_rewarm_before_the_clock_changes_nothing_of_the_run(machine, monkeyp
     assert rows[0].shape == rows[1].shape and rows[0].shape[0] > 2000
     assert np.array_equal(rows[0][:, keep], rows[1][:, keep], equal_nan=True)
     assert {"engaged", "parking"} <= {tr[2] for tr in rep.transitions}
+
+
+def test_the_report_tells_a_ticks_cpu_time_from_a_stall_that_held_it(machine, monkeypatch):
+    """A tick held 40 ms without running (here a sleep inside it, as a host holding the core
+    would) counts 40 ms of wall time and almost no CPU time."""
+    real = RealTimeLoop._commands
+    held = []
+
+    def commands(self, t):
+        if not held and t >= 0.1:
+            held.append(t)
+            time.sleep(0.04)
+        real(self, t)
+
+    monkeypatch.setattr(RealTimeLoop, "_commands", commands)
+    loop = RealTimeLoop(PacedTraceSource(trace(1.0)), machine, keyboard=False,
+                        supervisor_config=FAST, realtime_tweaks=False, front_worker=False,
+                        prefetch=False)  # (the prefetch polls the commands too, outside ticks)
+    out = loop.run(0.3).to_json()
+    wall, cpu = out["tick_us"], out["tick_cpu_us"]
+    assert held and wall["max"] >= 40_000
+    assert cpu["max"] < 20_000  # (a cold tick's CPU time is a few ms at worst)
+    assert cpu["p50"] <= wall["p50"] + 1  # (1-µs bins)

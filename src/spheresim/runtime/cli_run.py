@@ -72,6 +72,8 @@ RUN_REPORT_MEANING: dict[str, str] = {
                    "not moving), samples (count), note (the rows used, or why it is null)",
     "realtime": "what the loop's thread ran with: gc (frozen and disabled or on), affinity "
                 "(loop_cpus, helper_cpus, or why not), sched (policy and why)",
+    "tick_cpu_us": "the loop thread's CPU time in a tick: p50, p99, max (microseconds; "
+                   "tick_us less the time the host held the core)",
     "intake_us": "p50, p99, max of the per-tick work after the command (the requests to the "
                  "front-end worker), us; tick_us is the tick up to its command",
     "steady_ticks": "ticks flown by the compiled steady tick (the others ran the supervisor's "
@@ -366,7 +368,8 @@ def cmd_run(args) -> int:
         print(f"final state {out['final_state']}; {out['ticks']} ticks at {args.rate_hz:g} Hz, "
               f"{out['missed_deadlines']} missed deadlines; tick compute p50 "
               f"{out['tick_us']['p50']:.0f} µs, p99 {out['tick_us']['p99']:.0f} µs, max "
-              f"{out['tick_us']['max']:.0f} µs; packets {pk['received']} received, "
+              f"{out['tick_us']['max']:.0f} µs (CPU time p99 {out['tick_cpu_us']['p99']:.0f} µs, "
+              f"max {out['tick_cpu_us']['max']:.0f} µs); packets {pk['received']} received, "
               f"{pk['accepted']} accepted, rejected {pk['rejected'] or 'none'}"
               + (f"; log {args.log}" if args.log else ""))
         from .log_flight import describe_cue_quality

@@ -1032,8 +1032,10 @@ class RealTimeLoop:
         tweaks = real and self.realtime_tweaks
         old_switch = sys.getswitchinterval()
         hist = np.zeros(_HIST_BINS, dtype=np.int64)
+        cpu_hist = np.zeros(_HIST_BINS, dtype=np.int64)
         intake_hist = np.zeros(_HIST_BINS, dtype=np.int64)
-        tick_max = intake_max = 0.0
+        tick_max = cpu_max = intake_max = 0.0
+        cpu_ns = time.thread_time_ns
         ticks = 0
         end_at: float | None = None
         watch_since: float | None = None
@@ -1073,12 +1075,17 @@ class RealTimeLoop:
                 try:
                     # (A bug in this module stops driving and the run goes on; Ctrl-C, not an
                     # Exception, reaches the handler below.)
+                    # The tick's wall time, and its thread's CPU time: the CPU time does not
+                    # advance while the host holds the core (its steal time), so it tells the
+                    # tick's own compute from the host's stalls (runtime.md).
                     c0 = time.perf_counter_ns()
+                    u0 = cpu_ns()
                     try:
                         self._tick(t)
                     except Exception as exc:
                         self._last_resort(t, exc)
                     c1 = time.perf_counter_ns()
+                    cpu_us = (cpu_ns() - u0) * 1e-3
                     tick_us = (c1 - c0) * 1e-3
                     try:
                         self._intake(t)
@@ -1093,6 +1100,8 @@ class RealTimeLoop:
                     ticks += 1
                     hist[min(int(tick_us), _HIST_BINS - 1)] += 1
                     tick_max = max(tick_max, tick_us)
+                    cpu_hist[min(int(cpu_us), _HIST_BINS - 1)] += 1
+                    cpu_max = max(cpu_max, cpu_us)
                     try:
                         if sup.events:
                             for ev in sup.pop_events():
@@ -1150,6 +1159,7 @@ class RealTimeLoop:
                 env.__exit__(None, None, None)
         p50, p99 = _percentiles(hist, ticks)
         i50, i99 = _percentiles(intake_hist, ticks)
+        u50, u99 = _percentiles(cpu_hist, ticks)
         if self._worker is not None:  # its final counts (it stops polling here)
             try:
                 self._front_events(t, self._worker.stop())
@@ -1185,6 +1195,7 @@ class RealTimeLoop:
             "front_half": "worker" if self._worker is not None else "loop",
             "source_events_not_logged": int(fs.get("events_not_logged", 0)),
             "drive": self.drive.stats,
+            "tick_cpu_us": {"p50": u50, "p99": u99, "max": round(cpu_max, 1)},
             "intake_us": {"p50": i50, "p99": i99, "max": round(intake_max, 1)},
             "steady_ticks": {"total": self.fast_ticks,
                              **{m: int(n) for m, n in zip(MODES, self._fast_modes, strict=True)
