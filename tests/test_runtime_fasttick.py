@@ -513,12 +513,13 @@ def test_paths_are_planned_after_the_tick_that_asks_for_them(machine, monkeypatc
     is the path's start, and the path is planned from that tick's time."""
     from spheresim.runtime import supervisor as supmod
 
-    inside, planned = [False], []
+    inside, running, planned = [False], [False], []
     real = supmod.HomePath
 
     def spy(t0, *a, **kw):
         path = real(t0, *a, **kw)
-        planned.append((t0, inside[0], path))
+        if running[0]:  # (not the rewarm's throwaway supervisor, before the clock starts)
+            planned.append((t0, inside[0], path))
         return path
 
     monkeypatch.setattr(supmod, "HomePath", spy)
@@ -529,7 +530,7 @@ def test_paths_are_planned_after_the_tick_that_asks_for_them(machine, monkeypatc
     tick = loop._tick
 
     def flagged(t):
-        inside[0] = True
+        inside[0] = running[0] = True
         try:
             tick(t)
         finally:
