@@ -229,3 +229,43 @@ def test_tuning_scores_a_flat_spin_as_reproduced():
     rows = tune("perceptual", {"onset_scale": [PerceptualParams().onset_scale]},
                 {"spin": trace}, m)
     assert rows[0]["ratios"]["spin"][2] == pytest.approx(q.mean_ratio, rel=1e-9)
+
+
+def _tilt_from_aircraft_force(tg):
+    """Largest angle (deg) between the cockpit's felt force and the aircraft's force."""
+    return max(math.degrees(angle(t.felt_gravity_I, t.aircraft_sf_direction_I)) for t in tg)
+
+
+def test_the_trade_keeps_the_force_where_a_still_cockpit_has_it_right():
+    # A coordinated 60-deg turn entered from level flight at 30 deg/s of roll: the aircraft's
+    # force stays in its seat throughout (a still cockpit feels it right); the roll-in's and
+    # the turn's rotations are what tilting would cost. With the trade the onset share falls
+    # with the still cockpit's small force error, and the felt force stays nearer the seat.
+    phi, w, p = math.radians(60.0), math.radians(10.0), math.radians(30.0)
+    n_in = int(round(phi / p / DT))
+    rates = [(p, 0.0, 0.0)] * n_in + [(0.0, w * math.sin(phi), w * math.cos(phi))] * 1500
+    forces = [(0.0, 0.0, -G / math.cos(min(phi, p * k * DT))) for k in range(n_in)] \
+        + [(0.0, 0.0, -2.0 * G)] * 1500
+    samples = flight(rates, forces)
+    plain = run(PerceptualCueing(PerceptualParams(onset_scale=1.0, onset_trade_s=0.0)), samples)
+    traded = run(PerceptualCueing(PerceptualParams(onset_scale=1.0, onset_trade_s=1.0,
+                                                   trade_time_constant_s=10.0)), samples)
+    assert _tilt_from_aircraft_force(traded) < 0.5 * _tilt_from_aircraft_force(plain)
+
+
+def test_the_trade_gives_the_onset_where_a_still_cockpit_has_the_force_wrong():
+    # 20 s pressed 60 deg off the seat (a still cockpit gets the force 59 deg wrong beyond the
+    # threshold, its rotation nothing), then a roll at 30 deg/s for 0.3 s: the running ratio
+    # of the two errors is ~18 s, so with a trade of 1 s the onset share is ~0.95 and the
+    # cockpit rolls nearly as it does without the trade.
+    a = math.radians(60.0)
+    f = (G * math.sin(a), 0.0, -G * math.cos(a))
+    n0, n1, p = 2000, 30, math.radians(30.0)
+    samples = flight([(0.0, 0.0, 0.0)] * n0 + [(p, 0.0, 0.0)] * n1, [f] * (n0 + n1))
+    params = {"onset_scale": 1.0, "trade_time_constant_s": 10.0}
+    plain = run(PerceptualCueing(PerceptualParams(**params, onset_trade_s=0.0)), samples)
+    traded = run(PerceptualCueing(PerceptualParams(**params, onset_trade_s=1.0)), samples)
+    roll = [sum(t.omega_I_rad_s @ np.array([0.0, 0.0, 1.0]) for t in tg[n0:]) for tg in
+            (plain, traded)]
+    assert roll[0] > 0.5 * p * n1  # the roll was given
+    assert 0.95 * roll[0] < roll[1] <= roll[0] * (1 + 1e-9)

@@ -99,16 +99,23 @@ class PerceptualParams:
         Specific force (in g) from which its direction counts fully, -.
     sf_lowpass_cutoff_rad_s : float
         Cut-off of the order-1 low-pass of the aircraft's specific force, rad/s.
+    onset_trade_s : float
+        Ratio of a still cockpit's running force-direction error (rad) to its rotation error
+        (rad/s) at which the onset is half ``onset_scale``, s; 0: always ``onset_scale``.
+    trade_time_constant_s : float
+        Memory of those running errors, s.
     gravity_m_s2 : float
         Gravity for the specific force of a sample that has none, m/s².
     """
 
-    onset_scale: float = 0.3
-    onset_cutoff_rad_s: float = 0.7
+    onset_scale: float = 1.0
+    onset_cutoff_rad_s: float = 0.5
     tilt_gain_rad_s: float = 2.0
     tilt_rate_limit_deg_s: float = 3.0
     sf_weight_full_g: float = 0.5
     sf_lowpass_cutoff_rad_s: float = 2.0
+    onset_trade_s: float = 1.0
+    trade_time_constant_s: float = 5.0
     gravity_m_s2: float = 9.80665
 
 
@@ -247,6 +254,8 @@ _RULES: dict[str, dict[str, tuple[str, str]]] = {
         "tilt_rate_limit_deg_s": ("positive", "a positive number (deg/s)"),
         "sf_weight_full_g": ("positive", "a positive number (g)"),
         "sf_lowpass_cutoff_rad_s": ("positive", "a positive number (rad/s)"),
+        "onset_trade_s": ("nonnegative", "a number >= 0 (s)"),
+        "trade_time_constant_s": ("positive", "a positive number (s)"),
         "gravity_m_s2": ("positive", "a positive number (m/s^2)"),
     },
     "mpc": {

@@ -15,6 +15,16 @@ onset of the other rotations
     the rest of the aircraft's rate, ``omega_perp``, high-passed (order 1, ``onset_cutoff``) and
     scaled (``onset_scale``): the pilot feels a roll or pitch start; it tilts the felt force away
     from the aircraft's, which the next term brings back.
+the trade (``onset_trade_s``, ``trade_time_constant_s``)
+    the onset's scale is ``onset_scale`` times the share ``rho / (rho + onset_trade_s)``, where
+    ``rho`` (s) is the running RMS (memory ``trade_time_constant_s``) of what a cockpit that
+    never moves would get wrong in the felt force's direction (the aircraft's force from its
+    seat axis, beyond 1 deg, weighted as below) over what it would get wrong in rotation (the
+    aircraft's rate high-passed at the canals' 5.73 s, beyond 3 deg/s). The cue-quality metric
+    (:mod:`spheresim.perception.metrics`) divides each channel by a still cockpit's error, so
+    a degree of tilt is worth more where standing still has the force right (a coordinated
+    turn: the force stays in the seat) and less where it has it wrong anyway (a roll, a
+    knife-edge): there the rotations are given, here they are held back. 0 turns it off.
 tilt coordination
     a rotation about ``u_a x u_s`` that turns the felt force ``u_s`` towards the aircraft's
     specific-force direction ``u_a``: ``tilt_gain`` times the angle between them, at most
@@ -53,7 +63,8 @@ attitude-only flight's attitude one to one).
 
 The whole step is one compiled function, :func:`perceptual_step`, on a parameter row
 (:data:`PERCEPTUAL`, a :class:`~spheresim.blocks.Layout`) and an explicit state row
-(:data:`STATE`: joint angles, joint rates, the high-pass and low-pass states);
+(:data:`STATE`: joint angles, joint rates, the high-pass and low-pass states, the trade's
+running errors);
 :class:`PerceptualCueing` packs the row once and calls it per sample.
 
 Parameters: ``[perceptual]`` in ``defaults.toml``. Hazard: the rotation about the vertical is
@@ -104,6 +115,11 @@ PERCEPTUAL = Layout("perceptual", [
           lower_open=True),
     Field("sf_lowpass_cutoff_rad_s", unit="rad/s", doc="order-1 low-pass of the specific force",
           lower=0.0, lower_open=True),
+    Field("onset_trade_s", unit="s",
+          doc="still cockpit's force error per rotation error at which the onset is half "
+              "onset_scale (0: the onset is onset_scale)", lower=0.0),
+    Field("trade_time_constant_s", unit="s",
+          doc="memory of the running still-cockpit errors", lower=0.0, lower_open=True),
     Field("rate_limit_rad_s", size=3, unit="rad/s", doc="joint rate limits (inf: none)",
           lower=0.0, lower_open=True, finite=False),
     Field("accel_limit_rad_s2", size=3, unit="rad/s^2",
@@ -116,6 +132,10 @@ STATE = Layout("perceptual_state", [
     Field("qd", size=3, unit="rad/s", doc="joint rates"),
     Field("hp_x", size=3, unit="rad", doc="state of the onset high-pass"),
     Field("f_lp", size=3, unit="m/s^2", doc="low-passed aircraft specific force, cockpit axes"),
+    Field("w_slow", size=3, unit="rad/s",
+          doc="the aircraft's rate low-passed at the canals' time constant (cockpit axes)"),
+    Field("m_still", size=2, unit="rad^2/s^2, rad^2",
+          doc="running mean squares of a still cockpit's rotation and force-direction errors"),
 ])
 _ONSET, _ONSET_C = PERCEPTUAL.offset("onset_scale"), PERCEPTUAL.offset("onset_cutoff_rad_s")
 _TILT_K = PERCEPTUAL.offset("tilt_gain_rad_s")
@@ -123,7 +143,14 @@ _TILT_MAX = PERCEPTUAL.offset("tilt_rate_limit_rad_s")
 _W_FULL = PERCEPTUAL.offset("sf_weight_full_m_s2")
 _LP_C = PERCEPTUAL.offset("sf_lowpass_cutoff_rad_s")
 _RATE, _ACC = PERCEPTUAL.offset("rate_limit_rad_s"), PERCEPTUAL.offset("accel_limit_rad_s2")
+_TRADE, _TRADE_T = PERCEPTUAL.offset("onset_trade_s"), PERCEPTUAL.offset("trade_time_constant_s")
 _Q, _QD, _HP, _FLP = (STATE.offset(n) for n in ("q", "qd", "hp_x", "f_lp"))
+_WS, _MS = STATE.offset("w_slow"), STATE.offset("m_still")
+#: The canals' long time constant (s), perception thresholds (rad/s, rad) of the running
+#: still-cockpit errors (Telban and Cardullo 2005; spheresim.perception).
+_CANAL_TAU_S = 5.73
+_ROT_THRESHOLD = math.radians(3.0)
+_DIR_THRESHOLD = math.radians(1.0)
 
 
 @nb.njit(cache=True)
@@ -271,6 +298,31 @@ def limited_joint_rates(q: np.ndarray, omega_I: np.ndarray, qd_prev: np.ndarray,
 
 
 @nb.njit(cache=True)
+def _trade(par, x, w_a, f_lp, n_a, w, dt):
+    """The onset's share, ``rho / (rho + onset_trade_s)``: ``rho`` (s) is the running RMS of a
+    still cockpit's force-direction error over that of its rotation error, so the cockpit
+    gives rotation onsets where standing still gets the force wrong anyway (rolls,
+    knife-edge) and keeps the force where standing still has it right (coordinated turns)."""
+    ws = x[_WS:_WS + 3]
+    m = x[_MS:_MS + 2]
+    ec = math.exp(-dt / _CANAL_TAU_S)
+    r2 = 0.0
+    for i in range(3):
+        ws[i] = ec * ws[i] + (1.0 - ec) * w_a[i]
+        r2 += (w_a[i] - ws[i]) ** 2  # the canals' view of the aircraft's rotation
+    e_r = max(0.0, math.sqrt(r2) - _ROT_THRESHOLD)
+    e_f = 0.0
+    if n_a > 1e-3:  # the felt force of a cockpit upright at rest: (0, -1, 0)
+        ang = math.acos(min(1.0, max(-1.0, -f_lp[1] / n_a)))
+        e_f = w * max(0.0, ang - _DIR_THRESHOLD)
+    k = 1.0 - math.exp(-dt / par[_TRADE_T])
+    m[0] += k * (e_r * e_r - m[0])
+    m[1] += k * (e_f * e_f - m[1])
+    rho = math.sqrt(m[1] + _DIR_THRESHOLD ** 2) / math.sqrt(m[0] + _ROT_THRESHOLD ** 2)
+    return rho / (rho + par[_TRADE])
+
+
+@nb.njit(cache=True)
 def perceptual_step(par, x, f_I, w_a, dt, R_out, omega_out):
     """One step of the perceptual law (module docstring), in place.
 
@@ -309,13 +361,16 @@ def perceptual_step(par, x, f_I, w_a, dt, R_out, omega_out):
     w = min(1.0, n_a / par[_W_FULL])
     w_par = (w_a @ u_s) * u_s
     w_perp = w_a - w_par
+    onset_k = par[_ONSET]
+    if par[_TRADE] > 0.0:
+        onset_k *= _trade(par, x, w_a, f_lp, n_a, w, dt)
     c = par[_ONSET_C]
     e = math.exp(-c * dt)
     omega = np.empty(3)
     for i in range(3):
         hp[i] = e * hp[i] + (1.0 - e) / c * w_perp[i]
         onset = w_perp[i] - c * hp[i]  # HP(w_perp) = s / (s + c) w_perp
-        omega[i] = w_par[i] + (1.0 - w) * w_perp[i] + w * par[_ONSET] * onset
+        omega[i] = w_par[i] + (1.0 - w) * w_perp[i] + w * onset_k * onset
     if n_a > 1e-3:
         u_a = f_lp / n_a
         axis = np.cross(u_a, u_s)
@@ -377,6 +432,8 @@ class PerceptualCueing:
             tilt_rate_limit_rad_s=math.radians(params.tilt_rate_limit_deg_s),
             sf_weight_full_m_s2=params.sf_weight_full_g * params.gravity_m_s2,
             sf_lowpass_cutoff_rad_s=params.sf_lowpass_cutoff_rad_s,
+            onset_trade_s=params.onset_trade_s,
+            trade_time_constant_s=params.trade_time_constant_s,
             rate_limit_rad_s=inf if limits is None else limits.rate_rad_s,
             accel_limit_rad_s2=inf if limits is None else limits.accel_rad_s2)
         self._x = np.zeros(len(STATE))
@@ -409,6 +466,7 @@ class PerceptualCueing:
         self._x[:] = 0.0
         self._x[_Q:_Q + 3] = joint_angles(T)
         self._x[_FLP:_FLP + 3] = f
+        self._x[_WS:_WS + 3] = P @ np.asarray(sample.omega_body_rad_s, dtype=float)
         self._reset = True
         self._R[:] = orientation(self._x[_Q:_Q + 3])
         self._omega[:] = 0.0
