@@ -83,6 +83,7 @@ import numpy as np
 from ..blocks import Field, Layout
 from ..model.inverse_kinematics import joint_angles
 from ..model.kinematics import inner_jacobian_into, orientation, orientation_into
+from ..perception.vestibular import ROTATION_THRESHOLD_RAD_S, CanalParams, direction_threshold_rad
 from .attitude import (
     CueTarget,
     P,
@@ -146,11 +147,12 @@ _RATE, _ACC = PERCEPTUAL.offset("rate_limit_rad_s"), PERCEPTUAL.offset("accel_li
 _TRADE, _TRADE_T = PERCEPTUAL.offset("onset_trade_s"), PERCEPTUAL.offset("trade_time_constant_s")
 _Q, _QD, _HP, _FLP = (STATE.offset(n) for n in ("q", "qd", "hp_x", "f_lp"))
 _WS, _MS = STATE.offset("w_slow"), STATE.offset("m_still")
-#: The canals' long time constant (s), perception thresholds (rad/s, rad) of the running
-#: still-cockpit errors (Telban and Cardullo 2005; spheresim.perception).
-_CANAL_TAU_S = 5.73
-_ROT_THRESHOLD = math.radians(3.0)
-_DIR_THRESHOLD = math.radians(1.0)
+#: The perception model's canal time constant (s) and thresholds of the running still-cockpit
+#: errors (:mod:`spheresim.perception.vestibular`): the roll threshold (3.0 deg/s) for the norm
+#: of the rate, the metric's direction threshold (1.0 deg) for the force.
+_CANAL_TAU_S = CanalParams().tau_1_s
+_ROT_THRESHOLD = float(ROTATION_THRESHOLD_RAD_S[2])
+_DIR_THRESHOLD = direction_threshold_rad()
 
 
 @nb.njit(cache=True)
