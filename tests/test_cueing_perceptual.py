@@ -269,3 +269,37 @@ def test_the_trade_gives_the_onset_where_a_still_cockpit_has_the_force_wrong():
             (plain, traded)]
     assert roll[0] > 0.5 * p * n1  # the roll was given
     assert 0.95 * roll[0] < roll[1] <= roll[0] * (1 + 1e-9)
+
+
+def test_a_live_start_begins_where_the_machine_is_and_tilts_in_unfelt():
+    # Pressed 36 deg off the seat from the first sample on (7 m/s^2 forward): restarted at the
+    # machine's joint angles (the live chain's restarts), the cockpit starts there, upright,
+    # and its felt force turns to the aircraft's at no more than the tilt limit (3 deg/s, the
+    # rotation threshold); restarted as fly does, it starts on the force at once.
+    from spheresim.pipeline.front import FrontEnd
+
+    limits = AxisLimits.from_machine(load_machine("as-built"))
+    a = 7.0
+    samples = flight([(0.0, 0.0, 0.0)] * 2000, [(a, 0.0, -G)] * 2000)
+    want = math.atan(a / G)
+    for at_anchor in (True, False):
+        fe = FrontEnd(limits, cueing="perceptual")
+        step = fe.reset(samples[0], q_anchor=np.zeros(3), start_at_anchor=at_anchor)
+        tilts = [angle(step.target.felt_gravity_I, np.array([0.0, -1.0, 0.0]))]
+        if at_anchor:
+            assert np.array_equal(step.q_target, np.zeros(3))
+        for s in samples[1:]:
+            target, _ = fe.target(s, DT)
+            tilts.append(angle(target.felt_gravity_I, np.array([0.0, -1.0, 0.0])))
+        if at_anchor:
+            assert tilts[0] == 0.0
+            assert max(np.diff(tilts)) <= math.radians(3.0) * DT * (1 + 1e-6)
+        else:
+            assert tilts[0] == pytest.approx(want, abs=1e-9)
+        assert tilts[-1] == pytest.approx(want, abs=math.radians(0.5))
+
+
+def test_a_start_outside_the_joint_angles_is_refused():
+    with pytest.raises(InputError, match="q_start"):
+        PerceptualCueing().reset(flight([(0.0, 0.0, 0.0)], [(0.0, 0.0, -G)])[0],
+                                 q_start=np.array([0.0, np.nan, 0.0]))

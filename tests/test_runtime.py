@@ -175,7 +175,10 @@ def test_soft_start_is_smooth_from_home_to_a_banked_aircraft(machine):
                                                         np.full(len(tr), 0.35), np.zeros(len(tr))],
                      omega_body_rad_s=np.zeros((len(tr), 3)))
     cfg = SupervisorConfig(soft_start_s=2.0)
-    loop = make_loop(PacedTraceSource(tr), machine, supervisor_config=cfg)
+    # Attitude cueing, whose target is the aircraft's attitude from the first sample on: the
+    # soft start has the whole way to go (the perceptual mode starts a live flight where the
+    # machine is and tilts in below the rotation threshold: test_cueing_perceptual.py).
+    loop = make_loop(PacedTraceSource(tr), machine, supervisor_config=cfg, cueing="attitude")
     rep = loop.run(5.0)
     h = assert_safe(loop, rep)
     soft = h["mode"] == "soft-start"

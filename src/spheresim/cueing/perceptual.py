@@ -81,6 +81,7 @@ import numba as nb
 import numpy as np
 
 from ..blocks import Field, Layout
+from ..errors import InputError
 from ..model.inverse_kinematics import joint_angles
 from ..model.kinematics import inner_jacobian_into, orientation, orientation_into
 from ..perception.vestibular import ROTATION_THRESHOLD_RAD_S, CanalParams, direction_threshold_rad
@@ -422,6 +423,9 @@ class PerceptualCueing:
     """
 
     mode = "perceptual"
+    #: Its start may be any orientation (:meth:`reset`'s ``q_start``): the tilt coordination
+    #: brings the felt force in from there.
+    starts_anywhere = True
 
     def __init__(self, params: CueingParams | PerceptualParams | None = None, *,
                  limits: Any = None) -> None:
@@ -461,12 +465,19 @@ class PerceptualCueing:
     def _sf_I(self, sample: Any) -> np.ndarray:
         return specific_force_or_unaccelerated_I(sample, gravity_m_s2=self.params.gravity_m_s2)
 
-    def reset(self, sample: Any) -> CueTarget:
-        """Start on ``sample``; returns the target for it."""
+    def reset(self, sample: Any, *, q_start: np.ndarray | None = None) -> CueTarget:
+        """Start on ``sample``; returns the target for it. The cockpit starts at rest turned so
+        that the felt force points along the sample's specific force, or at the joint angles
+        ``q_start`` (rad) if given (where the machine is, for a live start)."""
         f = self._sf_I(sample)
-        T = felt_force_start_orientation(sample, f)
         self._x[:] = 0.0
-        self._x[_Q:_Q + 3] = joint_angles(T)
+        if q_start is None:
+            self._x[_Q:_Q + 3] = joint_angles(felt_force_start_orientation(sample, f))
+        else:
+            q0 = np.asarray(q_start, dtype=float)
+            if q0.shape != (3,) or not np.all(np.isfinite(q0)):
+                raise InputError(f"q_start = {q_start!r}; expected 3 finite joint angles (rad)")
+            self._x[_Q:_Q + 3] = q0
         self._x[_FLP:_FLP + 3] = f
         self._x[_WS:_WS + 3] = P @ np.asarray(sample.omega_body_rad_s, dtype=float)
         self._reset = True

@@ -113,11 +113,23 @@ class FrontEnd:
         shaper_segment(np.ones(N_SHAPER), np.zeros(N_SHAPER_STATE), np.zeros(3), 1e-3, 1e-3,
                        np.zeros((3, 3)), np.zeros(3, dtype=bool))
 
-    def reset(self, sample: Any, *, q_anchor: np.ndarray | None = None) -> FrontStep:
+    def reset(self, sample: Any, *, q_anchor: np.ndarray | None = None,
+              start_at_anchor: bool = False) -> FrontStep:
         """Start on ``sample`` at rest: the cueing restarts, the joint angles are the solution
         nearest ``q_anchor`` (rad; zeros if omitted) and the shaper holds them. Returns the
-        sample's step (a zero-length segment at rest)."""
-        target = self.cue.reset(sample)
+        sample's step (a zero-length segment at rest).
+
+        ``start_at_anchor``: a cueing whose start is free (``starts_anywhere``: the perceptual
+        mode) starts with the cockpit at ``q_anchor`` itself, where the machine is, instead of
+        at the orientation the sample's force asks for; its tilt coordination then brings the
+        felt force in below the rotation threshold. The live chain's restarts use it: a
+        restart on one sample would otherwise take that sample's force, a transient as often
+        as not, as the cockpit's start (runtime.md)."""
+        if start_at_anchor and q_anchor is not None and getattr(self.cue, "starts_anywhere",
+                                                                False):
+            target = self.cue.reset(sample, q_start=np.asarray(q_anchor, float))
+        else:
+            target = self.cue.reset(sample)
         q = joint_angles(target.R_BI, None if q_anchor is None else np.asarray(q_anchor, float))
         self.ik.reset(q)
         self.shaper.reset(q)

@@ -181,7 +181,7 @@ class FrontHalf:
         as a new epoch."""
         assert self.last is not None
         try:
-            q = self.front.reset(self.last, q_anchor=anchor).q_target
+            q = self.front.reset(self.last, q_anchor=anchor, start_at_anchor=True).q_target
         except Exception as exc:
             self.chain_errors += 1
             self._event(t_arrival, "block_error", block="live chain", error=repr(exc)[:300])
