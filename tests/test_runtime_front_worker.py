@@ -359,4 +359,8 @@ def test_a_udp_source_of_the_cli_is_bound_and_flown_in_the_worker(tmp_path):
     assert report.packets["received"] > 30 and report.packets["accepted"] > 0
     states = [tr[2] for tr in report.transitions]
     assert "engaged" in states and report.final_state == "parked"
-    assert "live" in set(loop.history()["mode"])
+    # Engaged on the live chain: the soft start onto it, then its reference flown ("live") or
+    # held for a late sample ("hold": what a worker starved of the CPU gives, once in CI with
+    # both cores busy, which is the chain's behaviour, not the test's subject).
+    modes = set(loop.history()["mode"])
+    assert "soft-start" in modes and modes & {"live", "hold"}
