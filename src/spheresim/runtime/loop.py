@@ -19,8 +19,9 @@ Each tick, in this order:
    drive gets them (or its brake when the supervisor is not driving, e.g. in e-stop) — steps
    3-4 in the supervisor's steady states as one compiled call (:func:`~.steady.steady_tick`);
    ``tick_us`` ends here;
-5. the intake (``intake_us``, outside ``tick_us``): a homing or parking path the tick asked
-   for (:meth:`~.supervisor.Supervisor.plan_pending`, most of a tick's time), every 10
+5. the intake (``intake_us``, outside ``tick_us``): after a steady tick its bookkeeping (the
+   supervisor's time and mode, the replies to the commands, what the log row shows: nothing
+   the command needs), a homing or parking path the tick asked for (:meth:`~.supervisor.Supervisor.plan_pending`, most of a tick's time), every 10
    ticks the front-end worker's events and statistics (a pipe) and whether it is alive, and
    the drive's :meth:`~.drives.Drive.between_ticks` (the simulated machine moves to the next
    tick's time under this tick's command: a real machine does that by itself);
@@ -382,6 +383,7 @@ class RealTimeLoop:
         #: Ticks the steady tick flew (the others ran the Python step).
         self.fast_ticks = 0
         self._fast_modes = np.zeros(len(MODES), dtype=np.int64)
+        self._fast_pending: tuple | None = None  # a steady tick's bookkeeping (_fast_done)
         self._fbx = np.zeros(9)
         self._vraw = np.zeros(3)
         self._vfast = np.zeros(3)
@@ -583,17 +585,26 @@ class RealTimeLoop:
         return self._fast_outs[mode]
 
     def _fast_send(self, t: float, code: int, fb) -> None:
-        """The steady tick's end: the replies, then its command to the drive, unless an
-        e-stop has been asked for meanwhile (then the drive brakes, as in the Python tick)."""
-        sup = self.supervisor
+        """The steady tick's end: its command to the drive, unless an e-stop has been asked
+        for meanwhile (then the drive brakes, as in the Python tick). The rest waits until
+        after the command (:meth:`_fast_done`): nothing of it changes the command."""
+        brake = self.supervisor.estop_requested
+        self._drive_out(t, self._zeros if brake else self._vfast, brake=brake, limited=True)
+        self._fast_pending = (code, fb, brake)
+
+    def _fast_done(self, t: float) -> None:
+        """After a steady tick's command (outside ``tick_us``; a no-op after a Python tick):
+        the supervisor's bookkeeping where its step would have left it, the replies to the
+        commands applied before the tick, and the command and feedback the log row shows."""
+        pending = self._fast_pending
+        if pending is None:
+            return
+        self._fast_pending = None
+        code, fb, brake = pending
         out = self._fast_out(t, MODES[code])
-        port = self.port
-        if port is not None:
-            port.step_done(sup.state)
-        brake = sup.estop_requested
-        v = self._zeros if brake else self._vfast
-        self._drive_out(t, v, brake=brake, limited=True)
-        self._v_last[:] = v
+        if self.port is not None:
+            self.port.step_done(self.supervisor.state)
+        self._v_last[:] = self._zeros if brake else self._vfast
         self._out_last = out
         self._fb_last = fb if fb is not None else self._fb_sim
         self.fast_ticks += 1
@@ -1088,6 +1099,7 @@ class RealTimeLoop:
                     cpu_us = (cpu_ns() - u0) * 1e-3
                     tick_us = (c1 - c0) * 1e-3
                     try:
+                        self._fast_done(t)
                         self._intake(t)
                         # the simulated machine moves on to the next tick in the slack, as a
                         # real one would by itself (its integration is not the tick's work)
