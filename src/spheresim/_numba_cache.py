@@ -128,7 +128,7 @@ def install(root: str | os.PathLike) -> bool:
         bases = (caching.UserProvidedCacheLocator, caching.InTreeCacheLocator,
                  caching.UserWideCacheLocator)
         impl = caching.CacheImpl
-        classes = impl._locator_classes
+        classes = impl._locator_classes  # noqa: SLF001 - numba has no public hook for it
     except (ImportError, AttributeError) as exc:  # pragma: no cover - a numba we do not know
         warnings.warn(f"spheresim: numba's cache keeps only the function's own file as its "
                       f"key ({exc}); delete __pycache__/*.nbi after editing a compiled law",

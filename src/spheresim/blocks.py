@@ -24,7 +24,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Field", "Layout"]
+__all__ = ["Field", "Layout", "readonly_array", "time_step"]
 
 
 @dataclass(frozen=True)
@@ -197,3 +197,28 @@ class Layout:
             lines.append(f"| {self._offset[f.name]} | `{f.name}` | {f.length} | {f.unit} | "
                          f"{f.expectation()} | {doc} |")
         return "\n".join(lines)
+
+
+def time_step(dt: object) -> float:
+    """A block step's ``dt`` as a float (s), checked: finite and positive.
+
+    Raises
+    ------
+    InputError
+        Naming the value, for anything else.
+    """
+    try:
+        x = float(dt)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise InputError(f"dt = {dt!r}; expected a positive time step (s)") from None
+    if not (math.isfinite(x) and x > 0):
+        raise InputError(f"dt = {dt!r}; expected a positive time step (s)")
+    return x
+
+
+def readonly_array(a: object) -> np.ndarray:
+    """A float64 copy of ``a`` that cannot be written (a block's output, which its caller
+    may keep: a later step never changes it)."""
+    out = np.array(a, dtype=float)
+    out.setflags(write=False)
+    return out

@@ -61,7 +61,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from ..blocks import Field, Layout
+from ..blocks import Field, Layout, time_step
 from ..errors import InputError, MachineError
 from ..model.actuators import MotorSet, rate_limit
 from ..model.dynamics import RigidModel, mass_matrix
@@ -297,12 +297,7 @@ class ReferenceShaper:
         q_ref, qd_ref, qdd_ref : (3,) arrays
             Angle (rad) and rate (rad/s) at the end of the step; acceleration (rad/s²) over it.
         """
-        try:
-            dt = float(dt)
-        except (TypeError, ValueError):
-            raise InputError(f"dt = {dt!r}; expected a positive time step (s)") from None
-        if not (math.isfinite(dt) and dt > 0):
-            raise InputError(f"dt = {dt!r}; expected a positive time step (s)")
+        dt = time_step(dt)
         r = np.ascontiguousarray(q_target, dtype=float)
         if r.shape != (3,) or not np.all(np.isfinite(r)):
             raise InputError(f"q_target: expected 3 finite joint angles (rad), got {q_target!r}")
@@ -314,9 +309,7 @@ class ReferenceShaper:
         """:meth:`step`, written as a playback segment into ``seg`` (3, 3): the angle (rad) and
         rate (rad/s) before the step and the acceleration (rad/s²) over it; no arrays made
         (:func:`shaper_segment`; the live chain's per-sample call)."""
-        dt = float(dt)
-        if not (math.isfinite(dt) and dt > 0):
-            raise InputError(f"dt = {dt!r}; expected a positive time step (s)")
+        dt = time_step(dt)
         r = np.ascontiguousarray(q_target, dtype=float)
         if r.shape != (3,):
             raise InputError(f"q_target: expected 3 finite joint angles (rad), got {q_target!r}")

@@ -59,7 +59,7 @@ import numba as nb
 import numpy as np
 from scipy.linalg import expm
 
-from ..blocks import Field, Layout
+from ..blocks import Field, Layout, readonly_array, time_step
 from ..errors import InputError
 from ..model.kinematics import rot_y
 from ..rotations import angle_between, log_so3_into, minimal_rotation
@@ -131,7 +131,7 @@ def aircraft_specific_force_direction_I(sample: Any) -> np.ndarray:
     InputError
         If the sample has no specific force.
     """
-    f = _specific_force(sample)
+    f = specific_force_body(sample)
     n = float(np.linalg.norm(f))
     if n < 1e-9:
         return np.full(3, np.nan)
@@ -169,7 +169,9 @@ def felt_force_start_orientation(sample: Any, f_I: np.ndarray) -> np.ndarray:
     return T
 
 
-def _specific_force(sample: Any) -> np.ndarray:
+def specific_force_body(sample: Any) -> np.ndarray:
+    """The sample's specific force in the body frame (m/s², (3,)), checked finite; an
+    :class:`InputError` saying what to do when the sample has none."""
     f = getattr(sample, "specific_force_body_m_s2", None)
     if f is None:
         raise InputError(
@@ -189,22 +191,6 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=float)
-    a.setflags(write=False)
-    return a
-
-
-def _check_dt(dt: float) -> float:
-    try:
-        x = float(dt)
-    except (TypeError, ValueError):
-        raise InputError(f"dt = {dt!r}; expected a positive time step (s)") from None
-    if not (math.isfinite(x) and x > 0):
-        raise InputError(f"dt = {dt!r}; expected a positive time step (s)")
-    return x
-
-
 def _heading_of(sample: Any, R_a: np.ndarray) -> float:
     """The aircraft's heading (rad): the source's own Euler heading if it has one (defined
     even at pitch +-90 deg, where the matrix alone does not fix it), else from the matrix."""
@@ -221,7 +207,7 @@ _NOSE_OFF, _NOSE_ON = math.cos(math.radians(80.0)), math.cos(math.radians(60.0))
 
 
 @nb.njit(cache=True)
-def _residual_heading(R: np.ndarray) -> tuple[float, float]:
+def residual_heading(R: np.ndarray) -> tuple[float, float]:
     """Heading of a cockpit orientation modulo pi, in [-pi/2, pi/2), and a weight in [0, 1].
 
     ``R = Ry(h) Rx(p) Rz(r)`` and ``Ry(h + pi) Rx(pi - p) Rz(r + pi)`` are the same orientation,
@@ -246,10 +232,10 @@ def _wrap_half_pi(x: float) -> float:
 # linear filters
 
 
-class _ZohFilter:
+class ZohFilter:
     """``x' = A x + B u`` with ``A`` (2, 2) and ``B`` (2,), shared by the channels of a state
     ``x`` (2, m) held in a block's state row; :meth:`discrete` gives its exact zero-order-hold
-    discretisation ``x[k+1] = phi x[k] + gam u[k]`` for a step ``dt`` (:func:`_zoh_step`), so
+    discretisation ``x[k+1] = phi x[k] + gam u[k]`` for a step ``dt`` (:func:`zoh_step`), so
     any ``dt`` (batch, paced real time, tests) gives the same continuous response."""
 
     def __init__(self, A: np.ndarray, B: np.ndarray) -> None:
@@ -274,7 +260,7 @@ class _ZohFilter:
 
 
 @nb.njit(cache=True)
-def _zoh_step(phi, gam, x, u):
+def zoh_step(phi, gam, x, u):
     """``x <- phi x + gam u`` for a filter state ``x`` (2, m) and input ``u`` (m,), in place."""
     for c in range(x.shape[1]):
         x0, x1 = x[0, c], x[1, c]
@@ -282,7 +268,7 @@ def _zoh_step(phi, gam, x, u):
         x[1, c] = phi[1, 0] * x0 + phi[1, 1] * x1 + gam[1] * u[c]
 
 
-def _highpass(order: int, cutoff: float, damping: float) -> _ZohFilter:
+def highpass(order: int, cutoff: float, damping: float) -> ZohFilter:
     """High-pass ``y = HP(integral of u)`` of an angle whose rate ``u`` is the input; output
     ``y = x[0]``. Order 1: ``s / (s + w)`` (its second state stays zero); order 2:
     ``s^2 / (s^2 + 2 zeta w s + w^2)``.
@@ -292,21 +278,21 @@ def _highpass(order: int, cutoff: float, damping: float) -> _ZohFilter:
     """
     w = cutoff
     if order == 1:
-        return _ZohFilter(np.array([[-w, 0.0], [0.0, 0.0]]), np.array([1.0, 0.0]))
+        return ZohFilter(np.array([[-w, 0.0], [0.0, 0.0]]), np.array([1.0, 0.0]))
     A = np.array([[0.0, 1.0], [-w * w, -2.0 * damping * w]])
     B = np.array([1.0, -2.0 * damping * w])
-    return _ZohFilter(A, B)
+    return ZohFilter(A, B)
 
 
-def _lowpass2(cutoff: float, damping: float) -> _ZohFilter:
+def lowpass2(cutoff: float, damping: float) -> ZohFilter:
     """Order-2 low-pass ``w^2 / (s^2 + 2 zeta w s + w^2)``, states ``(y, y')``, output ``x[0]``."""
     w = cutoff
     A = np.array([[0.0, 1.0], [-w * w, -2.0 * damping * w]])
-    return _ZohFilter(A, np.array([0.0, w * w]))
+    return ZohFilter(A, np.array([0.0, w * w]))
 
 
 @nb.njit(cache=True)
-def _turn_about_vertical_into(angle, R, out):
+def turn_about_vertical_into(angle, R, out):
     """``out = Ry(angle) @ R`` (3, 3): ``R`` turned by ``angle`` (rad) about the base vertical."""
     c, s = math.cos(angle), math.sin(angle)
     for j in range(3):
@@ -358,10 +344,12 @@ class CueTarget:
     mode: str
 
 
-def _sf_direction_or_none(sample: Any) -> np.ndarray | None:
+def sf_direction_or_none(sample: Any) -> np.ndarray | None:
+    """The aircraft's specific-force direction in the inertial frame (unit, read-only), or
+    None when the sample has no specific force (a cue target's ``aircraft_sf_direction_I``)."""
     if getattr(sample, "specific_force_body_m_s2", None) is None:
         return None
-    return _readonly(aircraft_specific_force_direction_I(sample))
+    return readonly_array(aircraft_specific_force_direction_I(sample))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -423,7 +411,7 @@ def attitude_step(par, x, R_a, w_a, dt, phi, gam, R_out, omega_out):
     R_prev = x[_RA_PREV:_RA_PREV + 9].reshape(3, 3)
     # Increment of the rotation about the vertical: of the nose azimuth (mod pi) where it is
     # defined, of the vertical-rate integral near the vertical (see the module docstring).
-    h, w_h = _residual_heading(R_a)
+    h, w_h = residual_heading(R_a)
     weight = min(w_h, x[_W_PREV])
     dchi = 0.0
     if weight > 0.0:
@@ -436,7 +424,7 @@ def attitude_step(par, x, R_a, w_a, dt, phi, gam, R_out, omega_out):
     u[0] = dchi / dt
     yx = x[_YAW_X:_YAW_X + 2].reshape(2, 1)
     y_old = yx[0, 0]
-    _zoh_step(phi, gam, yx, u)
+    zoh_step(phi, gam, yx, u)
     y_new = yx[0, 0]
     # chi_lp = chi - HP(chi): advance it by the increment of chi minus that of HP(chi); its
     # rate is u minus HP(chi)' at the new state.
@@ -445,8 +433,8 @@ def attitude_step(par, x, R_a, w_a, dt, phi, gam, R_out, omega_out):
                           + par[_B_YAW] * u[0])
     # Drift correction: the cockpit's azimuth (mod pi) should equal the washout's residual;
     # only the vertical-rate parts of chi can make it differ.
-    _turn_about_vertical_into(-chi_lp, R_a, R_out)
-    h_T, w_T = _residual_heading(R_out)
+    turn_about_vertical_into(-chi_lp, R_a, R_out)
+    h_T, w_T = residual_heading(R_out)
     if w_T > 0.0:
         delta = w_T * _wrap_half_pi(h_T - y_new) * (1.0 - math.exp(-dt / par[_TAU_DRIFT]))
         chi_lp += delta
@@ -455,7 +443,7 @@ def attitude_step(par, x, R_a, w_a, dt, phi, gam, R_out, omega_out):
     x[_CHI] = chi_lp % (2.0 * math.pi)
     R_prev[:, :] = R_a
     x[_H_PREV], x[_W_PREV] = h, w_h
-    _turn_about_vertical_into(-x[_CHI], R_a, R_out)
+    turn_about_vertical_into(-x[_CHI], R_a, R_out)
     # omega_T (base) = Ry(-chi_lp) omega_a (base) - chi_lp' e_y; in cockpit axes this is the
     # aircraft's own rate minus chi_lp' times the vertical seen from the aircraft.
     for k in range(3):
@@ -486,7 +474,7 @@ class AttitudeCueing:
     def __init__(self, params: CueingParams | AttitudeParams | None = None) -> None:
         params = mode_params(params, AttitudeParams, "attitude")
         self.params = params
-        self._yaw = _highpass(params.yaw_washout_order, params.yaw_washout_cutoff_rad_s,
+        self._yaw = highpass(params.yaw_washout_order, params.yaw_washout_cutoff_rad_s,
                               params.yaw_washout_damping)
         self._par = ATTITUDE.pack(
             yaw_washout_A=self._yaw.A.ravel(), yaw_washout_B=self._yaw.B,
@@ -510,7 +498,7 @@ class AttitudeCueing:
         x[:] = 0.0
         x[_CHI] = _heading_of(sample, R_a)
         x[_RA_PREV:_RA_PREV + 9] = R_a.ravel()
-        x[_H_PREV], x[_W_PREV] = _residual_heading(R_a)
+        x[_H_PREV], x[_W_PREV] = residual_heading(R_a)
         self._reset = True
         self._yaw_out = 0.0
         self._R[:] = rot_y(-x[_CHI]) @ R_a
@@ -519,7 +507,7 @@ class AttitudeCueing:
 
     def step(self, sample: Any, dt: float) -> CueTarget:
         """Advance by ``dt`` (s) to ``sample`` and return the cue target for it."""
-        dt = _check_dt(dt)
+        dt = time_step(dt)
         if not self._reset:
             return self.reset(sample)
         R_a = aircraft_orientation_BI(sample.R_nb)
@@ -533,11 +521,11 @@ class AttitudeCueing:
         R_T = self._R
         return CueTarget(
             t_s=float(sample.t_s),
-            R_BI=_readonly(R_T),
-            omega_I_rad_s=_readonly(self._omega),
+            R_BI=readonly_array(R_T),
+            omega_I_rad_s=readonly_array(self._omega),
             yaw_washout_rad=float(self._yaw_out),
-            felt_gravity_I=_readonly(felt_gravity_direction_I(R_T)),
-            aircraft_sf_direction_I=_sf_direction_or_none(sample),
+            felt_gravity_I=readonly_array(felt_gravity_direction_I(R_T)),
+            aircraft_sf_direction_I=sf_direction_or_none(sample),
             tilt_rate_limited=False,
             mode=self.mode,
         )

@@ -74,6 +74,7 @@ import osqp
 from scipy import sparse
 from scipy.signal import cont2discrete
 
+from ..blocks import readonly_array, time_step
 from ..errors import InputError
 from ..model.inverse_kinematics import joint_angles
 from ..model.kinematics import (
@@ -86,11 +87,9 @@ from ..perception.vestibular import ROTATION_THRESHOLD_RAD_S, canal_model
 from .attitude import (
     CueTarget,
     P,
-    _check_dt,
-    _readonly,
-    _sf_direction_or_none,
     felt_force_start_orientation,
     felt_gravity_direction_I,
+    sf_direction_or_none,
     specific_force_or_unaccelerated_I,
 )
 from .params import CueingParams, MpcParams, mode_params
@@ -476,7 +475,7 @@ class MpcCueing:
     def step(self, sample: Any, dt: float) -> CueTarget:
         """Advance by ``dt`` (s) to ``sample`` and return the cue target for it."""
         t0 = time.perf_counter()
-        dt = _check_dt(dt)
+        dt = time_step(dt)
         if self.q is None:
             return self.reset(sample)
         p = self.params
@@ -537,11 +536,11 @@ class MpcCueing:
         omega = velocity_jacobians(self.q)[2] @ self.qd
         return CueTarget(
             t_s=float(sample.t_s),
-            R_BI=_readonly(R_T),
-            omega_I_rad_s=_readonly(omega),
+            R_BI=readonly_array(R_T),
+            omega_I_rad_s=readonly_array(omega),
             yaw_washout_rad=0.0,
-            felt_gravity_I=_readonly(felt_gravity_direction_I(R_T)),
-            aircraft_sf_direction_I=_sf_direction_or_none(sample),
+            felt_gravity_I=readonly_array(felt_gravity_direction_I(R_T)),
+            aircraft_sf_direction_I=sf_direction_or_none(sample),
             tilt_rate_limited=bool(limited),
             mode=self.mode,
         )

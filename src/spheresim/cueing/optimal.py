@@ -89,6 +89,7 @@ from typing import Any
 import numpy as np
 from scipy import linalg, signal
 
+from ..blocks import readonly_array, time_step
 from ..model.inverse_kinematics import joint_angles
 from ..model.kinematics import orientation, velocity_jacobians
 from ..perception.vestibular import (
@@ -100,8 +101,6 @@ from ..perception.vestibular import (
 from .attitude import (
     CueTarget,
     P,
-    _check_dt,
-    _readonly,
     felt_force_start_orientation,
     felt_gravity_direction_I,
     specific_force_or_unaccelerated_I,
@@ -430,7 +429,7 @@ class OptimalCueing:
 
     def step(self, sample: Any, dt: float) -> CueTarget:
         """Advance by ``dt`` (s) to ``sample`` and return the cue target for it."""
-        dt = _check_dt(dt)
+        dt = time_step(dt)
         if not self._reset:
             return self.reset(sample)
         par = self.params
@@ -471,13 +470,13 @@ class OptimalCueing:
         sf_dir = None
         if getattr(sample, "specific_force_body_m_s2", None) is not None:
             n = float(np.linalg.norm(f_I))
-            sf_dir = _readonly(f_I / n if n >= 1e-9 else np.full(3, np.nan))
+            sf_dir = readonly_array(f_I / n if n >= 1e-9 else np.full(3, np.nan))
         return CueTarget(
             t_s=float(sample.t_s),
-            R_BI=_readonly(self._R),
-            omega_I_rad_s=_readonly(self._omega),
+            R_BI=readonly_array(self._R),
+            omega_I_rad_s=readonly_array(self._omega),
             yaw_washout_rad=0.0,
-            felt_gravity_I=_readonly(felt_gravity_direction_I(self._R)),
+            felt_gravity_I=readonly_array(felt_gravity_direction_I(self._R)),
             aircraft_sf_direction_I=sf_dir,
             tilt_rate_limited=bool(limited),
             mode=self.mode,

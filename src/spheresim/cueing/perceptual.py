@@ -80,7 +80,7 @@ from typing import Any
 import numba as nb
 import numpy as np
 
-from ..blocks import Field, Layout
+from ..blocks import Field, Layout, readonly_array, time_step
 from ..errors import InputError
 from ..model.inverse_kinematics import joint_angles
 from ..model.kinematics import inner_jacobian_into, orientation, orientation_into
@@ -88,8 +88,6 @@ from ..perception.vestibular import ROTATION_THRESHOLD_RAD_S, CanalParams, direc
 from .attitude import (
     CueTarget,
     P,
-    _check_dt,
-    _readonly,
     felt_force_start_orientation,
     felt_gravity_direction_I,
     specific_force_or_unaccelerated_I,
@@ -487,7 +485,7 @@ class PerceptualCueing:
 
     def step(self, sample: Any, dt: float) -> CueTarget:
         """Advance by ``dt`` (s) to ``sample`` and return the cue target for it."""
-        dt = _check_dt(dt)
+        dt = time_step(dt)
         if not self._reset:
             return self.reset(sample)
         w_a = P @ np.asarray(sample.omega_body_rad_s, dtype=float)
@@ -503,13 +501,13 @@ class PerceptualCueing:
         if getattr(sample, "specific_force_body_m_s2", None) is not None:
             f = self._sf_I(sample) if f_I is None else f_I
             n = math.sqrt(float(f @ f))
-            sf_dir = _readonly(f / n if n >= 1e-9 else np.full(3, np.nan))
+            sf_dir = readonly_array(f / n if n >= 1e-9 else np.full(3, np.nan))
         return CueTarget(
             t_s=float(sample.t_s),
-            R_BI=_readonly(R_T),
-            omega_I_rad_s=_readonly(omega),
+            R_BI=readonly_array(R_T),
+            omega_I_rad_s=readonly_array(omega),
             yaw_washout_rad=0.0,
-            felt_gravity_I=_readonly(felt_gravity_direction_I(R_T)),
+            felt_gravity_I=readonly_array(felt_gravity_direction_I(R_T)),
             aircraft_sf_direction_I=sf_dir,
             tilt_rate_limited=bool(limited),
             mode=self.mode,

@@ -42,21 +42,19 @@ from typing import Any
 import numba as nb
 import numpy as np
 
-from ..blocks import Field, Layout
+from ..blocks import Field, Layout, readonly_array, time_step
 from ..rotations import angle_between, exp_so3_into, log_so3_into, minimal_rotation_into
 from .attitude import (
     CueTarget,
-    _check_dt,
-    _highpass,
-    _lowpass2,
-    _readonly,
-    _residual_heading,
-    _sf_direction_or_none,
-    _specific_force,
-    _turn_about_vertical_into,
-    _zoh_step,
     felt_force_start_orientation,
     felt_gravity_direction_I,
+    highpass,
+    lowpass2,
+    residual_heading,
+    sf_direction_or_none,
+    specific_force_body,
+    turn_about_vertical_into,
+    zoh_step,
 )
 from .params import CueingParams, SpecificForceParams, mode_params
 
@@ -144,7 +142,7 @@ def specific_force_step(par, x, f_body, R_nb, omega_body, dt, phi_lp, gam_lp, ph
     _scaled_sf_I(par, f_body, R_nb, f_I)
     # Tilt coordination: low-passed specific force, direction followed at a limited rate.
     lp = x[_LP:_LP + 6].reshape(2, 3)
-    _zoh_step(phi_lp, gam_lp, lp, f_I)
+    zoh_step(phi_lp, gam_lp, lp, f_I)
     T = x[_T:_T + 9].reshape(3, 3)
     n = math.sqrt(lp[0, 0] ** 2 + lp[0, 1] ** 2 + lp[0, 2] ** 2)
     limited = False
@@ -161,10 +159,10 @@ def specific_force_step(par, x, f_body, R_nb, omega_body, dt, phi_lp, gam_lp, ph
             minimal_rotation_into(d, d_star, turn, A)
             T[:, :] = T @ A.T
     # Yaw washout of the tilt rotation: turn about the base vertical (felt gravity unchanged).
-    yaw, weight = _residual_heading(T)
+    yaw, weight = residual_heading(T)
     if weight > 0.0:
         correction = -yaw * weight * (1.0 - math.exp(-dt / par[_TAU_YAW]))
-        _turn_about_vertical_into(correction, T, A)
+        turn_about_vertical_into(correction, T, A)
         T[:, :] = A
         yaw += correction
     # Re-orthonormalise (one Newton step of the polar decomposition): T is a long product.
@@ -176,7 +174,7 @@ def specific_force_step(par, x, f_body, R_nb, omega_body, dt, phi_lp, gam_lp, ph
     w_I[0], w_I[1], w_I[2] = omega_body[1], omega_body[2], omega_body[0]  # P
     for k in range(3):
         w_I[k] *= par[_ONSET]
-    _zoh_step(phi_on, gam_on, on, w_I)
+    zoh_step(phi_on, gam_on, on, w_I)
     exp_so3_into(on[0], A)
     R_out[:, :] = T @ A
     R_prev = x[_RPREV:_RPREV + 9].reshape(3, 3)
@@ -216,8 +214,8 @@ class SpecificForceCueing:
     def __init__(self, params: CueingParams | SpecificForceParams | None = None) -> None:
         params = mode_params(params, SpecificForceParams, "specific_force")
         self.params = params
-        self._lp = _lowpass2(params.sf_lowpass_cutoff_rad_s, params.sf_lowpass_damping)
-        self._onset = _highpass(2, params.onset_cutoff_rad_s, params.onset_damping)
+        self._lp = lowpass2(params.sf_lowpass_cutoff_rad_s, params.sf_lowpass_damping)
+        self._onset = highpass(2, params.onset_cutoff_rad_s, params.onset_damping)
         self._par = SPECIFIC_FORCE.pack(
             acceleration_scale=params.acceleration_scale, gravity_m_s2=params.gravity_m_s2,
             tilt_rate_limit_rad_s=params.tilt_rate_limit_rad_s,
@@ -234,7 +232,7 @@ class SpecificForceCueing:
         return self._reset
 
     def _inputs(self, sample: Any) -> tuple[np.ndarray, np.ndarray]:
-        return _specific_force(sample), np.asarray(sample.R_nb, dtype=float)
+        return specific_force_body(sample), np.asarray(sample.R_nb, dtype=float)
 
     def reset(self, sample: Any) -> CueTarget:
         """Start on ``sample``; returns the target for it."""
@@ -246,7 +244,7 @@ class SpecificForceCueing:
         x[_LP:_LP + 3] = f  # the low-pass at steady state on it (its rate row stays zero)
         T = felt_force_start_orientation(sample, f)  # (below _MIN_SF the attitude alone)
         x[_T:_T + 9] = T.ravel()
-        x[_YAW] = _residual_heading(T)[0]
+        x[_YAW] = residual_heading(T)[0]
         x[_RPREV:_RPREV + 9] = T.ravel()
         self._R[:] = T
         self._omega[:] = 0.0
@@ -255,7 +253,7 @@ class SpecificForceCueing:
 
     def step(self, sample: Any, dt: float) -> CueTarget:
         """Advance by ``dt`` (s) to ``sample`` and return the cue target for it."""
-        dt = _check_dt(dt)
+        dt = time_step(dt)
         if not self._reset:
             return self.reset(sample)
         f_body, R_nb = self._inputs(sample)
@@ -270,11 +268,11 @@ class SpecificForceCueing:
         R_T = self._R
         return CueTarget(
             t_s=float(sample.t_s),
-            R_BI=_readonly(R_T),
-            omega_I_rad_s=_readonly(self._omega),
+            R_BI=readonly_array(R_T),
+            omega_I_rad_s=readonly_array(self._omega),
             yaw_washout_rad=float(self._x[_YAW]),
-            felt_gravity_I=_readonly(felt_gravity_direction_I(R_T)),
-            aircraft_sf_direction_I=_sf_direction_or_none(sample),
+            felt_gravity_I=readonly_array(felt_gravity_direction_I(R_T)),
+            aircraft_sf_direction_I=sf_direction_or_none(sample),
             tilt_rate_limited=bool(limited),
             mode=self.mode,
         )

@@ -65,6 +65,7 @@ import math
 import numba as nb
 import numpy as np
 
+from ..blocks import time_step
 from ..errors import InputError
 from .kinematics import orientation
 
@@ -258,12 +259,7 @@ class InverseKinematics:
 
         The returned array is a copy, shape (3,).
         """
-        try:
-            dt = float(dt)
-        except (TypeError, ValueError):
-            raise InputError(f"dt = {dt!r}; expected a positive time step (s)") from None
-        if not (math.isfinite(dt) and dt > 0):
-            raise InputError(f"dt = {dt!r}; expected a positive time step (s)")
+        dt = time_step(dt)
         q_ex = joint_angles(R_BI, self.q)
         delta = q_ex - self.q
         lim = self.max_rate_rad_s * dt

@@ -177,7 +177,7 @@ def derive() -> SymbolicModel:
     SymbolicModel
         Symbols, ``M(q)``, ``F(q, u, tau)``, ``T`` and ``V``.
     """
-    t = me.dynamicsymbols._t
+    t = me.dynamicsymbols._t  # noqa: SLF001 - sympy.physics.mechanics's documented time symbol
     q_t = tuple(me.dynamicsymbols("theta psi phi"))
     u_t = tuple(me.dynamicsymbols("theta_u psi_u phi_u"))
 

@@ -21,8 +21,9 @@ Each tick, in this order:
    ``tick_us`` ends here;
 5. the intake (``intake_us``, outside ``tick_us``): after a steady tick its bookkeeping (the
    supervisor's time and mode, the replies to the commands, what the log row shows: nothing
-   the command needs), a homing or parking path the tick asked for (:meth:`~.supervisor.Supervisor.plan_pending`, most of a tick's time), every 10
-   ticks the front-end worker's events and statistics (a pipe) and whether it is alive, and
+   the command needs), a homing or parking path the tick asked for
+   (:meth:`~.supervisor.Supervisor.plan_pending`, most of a tick's time), every 10 ticks the
+   front-end worker's events and statistics (a pipe) and whether it is alive, and
    the drive's :meth:`~.drives.Drive.between_ticks` (the simulated machine moves to the next
    tick's time under this tick's command: a real machine does that by itself);
 6. the log row is written into the log's preallocated ring (:func:`~.rtcore.write_row`) and
@@ -717,7 +718,7 @@ class RealTimeLoop:
             self._fatal = f"supervisor failed: {exc!r}"
             try:
                 if sup.state != "estop":  # once: it may fail on every tick of the watch
-                    sup._do_estop(t, self._fatal[:200])
+                    sup.estop_now(t, self._fatal[:200])
             except Exception:
                 sup.state = "estop"
             out = None
@@ -1035,7 +1036,7 @@ class RealTimeLoop:
         from .paced import PacedTraceSource
 
         return isinstance(source, SourceFactory) or (
-            type(source) is PacedTraceSource and source._start is None)  # noqa: SLF001
+            type(source) is PacedTraceSource and not source.started)
 
     def _run(self, duration_s: float | None, max_end_s: float, kb) -> RunReport:
         sup, clock = self.supervisor, self.clock

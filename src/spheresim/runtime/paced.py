@@ -77,6 +77,11 @@ class PacedTraceSource:
         self._closed = False
 
     @property
+    def started(self) -> bool:
+        """Whether the playback's clock has started (at the first :meth:`poll`)."""
+        return self._start is not None
+
+    @property
     def duration_s(self) -> float:
         """Playback length (s)."""
         return float(self._t[-1] - self.time_offset_s)

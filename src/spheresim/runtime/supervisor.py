@@ -441,6 +441,11 @@ class Supervisor:
             return
         self._start_parking(t, f"parking after fault: {reason}", from_measured=True)
 
+    def estop_now(self, t: float, reason: str) -> None:
+        """Enter e-stop at ``t`` (s) at once, without waiting for a step: the loop's last
+        resort when the step itself has failed (:meth:`estop` asks the next step)."""
+        self._do_estop(t, reason)
+
     def _do_estop(self, t: float, reason: str) -> None:
         if self.state == "estop":
             self._event("estop_repeat", reason=reason)

@@ -264,7 +264,9 @@ class DatagramTransport(Protocol):
 # ---------------------------------------------------------------------------------------------
 # address checks
 # ---------------------------------------------------------------------------------------------
-def _parse_ipv4(what: str, host: object) -> ipaddress.IPv4Address:
+def parse_ipv4(what: str, host: object) -> ipaddress.IPv4Address:
+    """``host`` (an IPv4 address, or ``localhost``) as an address; an :class:`InputError`
+    naming ``what`` and the value for anything else (host names are not resolved)."""
     if not isinstance(host, str) or not host.strip():
         raise InputError(f"{what}: expected an IPv4 address such as '127.0.0.1', got {host!r}")
     text = host.strip()
@@ -282,7 +284,9 @@ def _parse_ipv4(what: str, host: object) -> ipaddress.IPv4Address:
     return ip
 
 
-def _check_port(what: str, port: object) -> int:
+def check_port(what: str, port: object) -> int:
+    """``port`` as a UDP port number (0..65535, 0 = any free port); an :class:`InputError`
+    naming ``what`` and the value for anything else."""
     if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
         raise InputError(
             f"{what}: expected an integer UDP port in 0..65535 (0 = any free port), got {port!r}"
@@ -307,8 +311,8 @@ def check_endpoint(
         Bad host/port, bad allow-list entry, or a non-loopback bind without
         ``allow_remote=True`` and a non-empty ``allow_from``.
     """
-    ip = _parse_ipv4("listen host", host)
-    p = _check_port("listen port", port)
+    ip = parse_ipv4("listen host", host)
+    p = check_port("listen port", port)
     if isinstance(allow_from, (str, bytes)):
         raise InputError(
             f"allow_from: expected a list of IPv4 addresses, got the single string {allow_from!r} "
@@ -320,7 +324,7 @@ def check_endpoint(
         raise InputError(
             f"allow_from: expected a list of IPv4 addresses, got {allow_from!r}"
         ) from None
-    allowed = frozenset(str(_parse_ipv4(f"allow_from[{i}]", a)) for i, a in enumerate(entries))
+    allowed = frozenset(str(parse_ipv4(f"allow_from[{i}]", a)) for i, a in enumerate(entries))
     if not isinstance(allow_remote, bool):
         raise InputError(f"allow_remote: expected True or False, got {allow_remote!r}")
     if not ip.is_loopback:

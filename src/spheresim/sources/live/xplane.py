@@ -84,10 +84,10 @@ from spheresim.sources.live.base import (
     LiveSource,
     PacketRejected,
     UDPTransport,
-    _check_port,
-    _parse_ipv4,
     check_attitude_rates_force,
     check_endpoint,
+    check_port,
+    parse_ipv4,
     require_finite,
 )
 
@@ -316,8 +316,8 @@ class XPlaneSource(LiveSource):
         """
         if self.mode != "rref":
             raise InputError("subscribe: only in mode='rref' (DATA output is set up in X-Plane)")
-        ip = str(_parse_ipv4("xplane_host", xplane_host))
-        port = _check_port("xplane_port", xplane_port)
+        ip = str(parse_ipv4("xplane_host", xplane_host))
+        port = check_port("xplane_port", xplane_port)
         if port == 0:
             raise InputError("xplane_port: expected X-Plane's port (49000), got 0")
         if self.allowed_senders and ip not in self.allowed_senders:
