@@ -49,11 +49,20 @@ from ..errors import InputError
 __all__ = ["AFFINITY_CHOICES", "SCHED_CHOICES", "RealTimeEnvironment", "default_spin_s",
            "fifo_permitted", "sleeping_pacing"]
 
-#: The idle spinner (module docstring): pinned to ``argv[1]``'s core at SCHED_IDLE, it spins
-#: and every ~0.1 s checks that its parent (the loop's process) is still there.
+#: The idle spinner (module docstring): pinned to ``argv[1]``'s core at SCHED_IDLE, it spins.
+#: The kernel kills it when the thread that started it ends (``PR_SET_PDEATHSIG``): at
+#: SCHED_IDLE on a core that others keep busy it may get a few ms of CPU a second, too little
+#: to notice by itself that the loop's process died (a check every ~0.1 s of its own
+#: spinning, kept as the fallback where ``prctl`` is missing).
 _SPINNER = """
-import os, sys
-parent = os.getppid()
+import ctypes, os, signal, sys
+parent = int(sys.argv[2])
+try:
+    ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+except (OSError, AttributeError):
+    pass
+if os.getppid() != parent:  # the parent ended before prctl took effect
+    sys.exit(0)
 os.sched_setaffinity(0, {int(sys.argv[1])})
 os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
 print("ready", flush=True)
@@ -159,7 +168,7 @@ class RealTimeEnvironment:
             return {"used": False, "why": "only with SCHED_FIFO on a pinned core"}
         cpu = max(self._cpus)
         try:
-            proc = subprocess.Popen([sys.executable, "-c", _SPINNER, str(cpu)],
+            proc = subprocess.Popen([sys.executable, "-c", _SPINNER, str(cpu), str(os.getpid())],
                                     stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                     stderr=subprocess.DEVNULL, close_fds=True)
         except OSError as exc:
