@@ -133,3 +133,28 @@ def test_architecture_doc_tables_are_the_registries_and_layouts():
                    PREFILTER, PREFILTER_STATE, REFERENCE, PERCEPTUAL, PERCEPTUAL_STATE,
                    ATTITUDE, ATTITUDE_STATE, SPECIFIC_FORCE, SPECIFIC_FORCE_STATE):
         assert layout.table() in text, layout.name
+
+
+def test_no_module_imports_another_modules_private_names():
+    """The contract's rule (docs/architecture.md): a module reaches another only through its
+    public names. ruff's SLF001 catches ``other._name``; this catches ``from x import _name``,
+    which it does not. A package may import its own private modules (``from . import _m``)."""
+    import ast
+    from pathlib import Path
+
+    import spheresim
+
+    root = Path(spheresim.__file__).parent
+    offenders = []
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root.parent).with_suffix("")
+        pkg = rel.parent.parts
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.ImportFrom) or node.module == "__future__":
+                continue
+            own_package = node.level == 1 and node.module is None  # from . import x
+            for alias in node.names:
+                if alias.name.startswith("_") and not own_package:
+                    offenders.append(f"{'/'.join(pkg)}/{path.name}: from "
+                                     f"{'.' * node.level}{node.module or ''} import {alias.name}")
+    assert not offenders, offenders
