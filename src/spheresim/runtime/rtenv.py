@@ -27,8 +27,9 @@ scheduling policy, set for a run and restored after it (even on an error).
   preempts it at once (a real-time thread before any normal one), the kernel's real-time
   budget is untouched (the spinner is not real-time), it is paused while the floor's empty
   loop runs (under ``SCHED_OTHER``, where it would take slices), ended with the environment,
-  and ends itself within ~0.1 s when the loop's process is gone. It costs the core's idle
-  time, as busy-waiting pacing would.
+  and killed by the kernel when the loop's process is gone (``PR_SET_PDEATHSIG``: its own
+  check, every ~0.1 s of its spinning, never came on a core that other processes kept busy).
+  It costs the core's idle time, as busy-waiting pacing would.
 
 :func:`sleeping_pacing` tells the pacings apart, :class:`RealTimeEnvironment` applies and
 restores; its :attr:`report` says what was used (the run report's ``realtime``).
