@@ -74,8 +74,9 @@ RUN_REPORT_MEANING: dict[str, str] = {
                 "(loop_cpus, helper_cpus, or why not), sched (policy and why)",
     "tick_cpu_us": "the loop thread's CPU time in a tick: p50, p99, max (microseconds; "
                    "tick_us less the time the host held the core)",
-    "intake_us": "p50, p99, max of the per-tick work after the command (the requests to the "
-                 "front-end worker), us; tick_us is the tick up to its command",
+    "intake_us": "p50, p99, max of the per-tick work after the command (a steady tick's "
+                 "bookkeeping, a path planned, the front-end worker's events, the simulated "
+                 "machine moved to the next tick), us; tick_us is the tick up to its command",
     "steady_ticks": "ticks flown by the compiled steady tick (the others ran the supervisor's "
                     "Python step): total and by reference mode (count)",
     "floor": "an empty busy-waiting paced loop just before and after the run: ticks, missed "
