@@ -125,12 +125,13 @@ class FrontEnd:
         felt force in below the rotation threshold. The live chain's restarts use it: a
         restart on one sample would otherwise take that sample's force, a transient as often
         as not, as the cockpit's start (runtime.md)."""
-        if start_at_anchor and q_anchor is not None and getattr(self.cue, "starts_anywhere",
-                                                                False):
-            target = self.cue.reset(sample, q_start=np.asarray(q_anchor, float))
+        anchor = None if q_anchor is None else np.asarray(q_anchor, float)
+        if start_at_anchor and anchor is not None and getattr(self.cue, "starts_anywhere",
+                                                              False):
+            target = self.cue.reset(sample, q_start=anchor)
         else:
             target = self.cue.reset(sample)
-        q = joint_angles(target.R_BI, None if q_anchor is None else np.asarray(q_anchor, float))
+        q = joint_angles(target.R_BI, anchor)
         self.ik.reset(q)
         self.shaper.reset(q)
         self.q_target = q
