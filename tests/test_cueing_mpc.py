@@ -70,24 +70,25 @@ def test_canal_state_advances_as_scipys_zero_order_hold(dt):
     np.testing.assert_allclose(cue._xe, Ad @ x0 + np.outer(Bd[:, 0], e), rtol=1e-9, atol=1e-12)
 
 
-def _nonlinear_cost(cue: MpcCueing, a: np.ndarray, w_a, u_a, weight_f) -> float:
-    """The QP's cost evaluated without linearising: joint motion integrated exactly for the
-    accelerations ``a`` (N, 3), the cockpit rate from the kinematics' Jacobian, the canal
-    simulated step by step (scipy's ZOH discretisation of the vestibular model), the felt
-    gravity from the forward kinematics; the aircraft's rate decays with the prediction's time
-    constant (taken at the end of each step)."""
+def _nonlinear_cost(cue: MpcCueing, a: np.ndarray, w_a, u_a, weight_f, steps) -> float:
+    """The QP's cost evaluated without linearising, over horizon steps of lengths ``steps``
+    (s): joint motion integrated exactly for the accelerations ``a`` (N, 3), the cockpit rate
+    from the kinematics' Jacobian, the canal simulated step by step (scipy's ZOH discretisation
+    of the vestibular model, per step length), the felt gravity from the forward kinematics;
+    the aircraft's rate decays with the prediction's time constant (taken at the end of each
+    step)."""
     p = cue.params
-    N, h = p.horizon_steps, p.step_s
     sys = canal_model()
-    Ad, Bd, Cd, Dd, _ = cont2discrete((sys.A, sys.B, sys.C, sys.D), h, method="zoh")
     x = cue._xe.copy()
     q, qd = cue.q.copy(), cue.qd.copy()
     cost = 0.0
-    for k in range(N):
+    t = 0.0
+    for k, h in enumerate(steps):
+        Ad, Bd, Cd, Dd, _ = cont2discrete((sys.A, sys.B, sys.C, sys.D), h, method="zoh")
+        t += h
         q = q + qd * h + 0.5 * a[k] * h * h
         qd = qd + a[k] * h
-        e = velocity_jacobians(q)[2] @ qd - w_a * math.exp(-(k + 1) * h
-                                                           / p.rate_prediction_time_constant_s)
+        e = velocity_jacobians(q)[2] @ qd - w_a * math.exp(-t / p.rate_prediction_time_constant_s)
         x = Ad @ x + np.outer(Bd[:, 0], e)
         y = Cd[0] @ x + Dd[0, 0] * e
         u_s = -orientation(q)[1, :]
@@ -103,9 +104,12 @@ def test_qp_is_the_first_order_model_of_the_nonlinear_cost(psi_deg):
     # At the nominal accelerations the QP's gradient (H a + g, of 1/2 a'Ha + g'a) is half the
     # gradient of the cost itself (the QP is its Gauss-Newton model), computed here by central
     # differences of the cost simulated without any linearisation; also at the gimbal lock.
+    # The horizon: a first step of the sample interval (13 ms here), then 5 of 80 ms.
     rng = np.random.default_rng(int(psi_deg) + 100)
-    cue = MpcCueing(CueingParams(mpc=MpcParams(horizon_steps=6, step_s=0.08,
+    cue = MpcCueing(CueingParams(mpc=MpcParams(horizon_steps=5, step_s=0.08,
                                                rate_prediction_time_constant_s=0.4)))
+    cue._hz = cue._horizon_for(0.013)
+    steps = [0.013] + [0.08] * 5
     cue.q = np.array([0.4, math.radians(psi_deg), -1.1])
     cue.qd = rng.uniform(-1.0, 1.0, 3)
     cue._xe = rng.normal(scale=0.05, size=cue._xe.shape)
@@ -120,8 +124,9 @@ def test_qp_is_the_first_order_model_of_the_nonlinear_cost(psi_deg):
     for i in range(18):
         d = np.zeros(18)
         d[i] = eps
-        grad[i] = (_nonlinear_cost(cue, a_nom + d.reshape(6, 3), w_a, u_a, 0.7)
-                   - _nonlinear_cost(cue, a_nom - d.reshape(6, 3), w_a, u_a, 0.7)) / (2 * eps)
+        up = _nonlinear_cost(cue, a_nom + d.reshape(6, 3), w_a, u_a, 0.7, steps)
+        down = _nonlinear_cost(cue, a_nom - d.reshape(6, 3), w_a, u_a, 0.7, steps)
+        grad[i] = (up - down) / (2 * eps)
     np.testing.assert_allclose(grad_qp, 0.5 * grad, rtol=1e-5, atol=1e-6 * np.abs(grad).max())
     assert np.all(np.linalg.eigvalsh(H) > 0)  # strictly convex: one solution, also at the lock
 
@@ -225,6 +230,23 @@ def test_perceived_error_is_below_a_still_cockpits_in_a_flat_skidding_turn():
     assert q.mean_ratio < 0.6
 
 
+@pytest.mark.parametrize("dt", [0.01, 1 / 60])
+def test_a_fast_rotation_is_followed_without_the_lag_of_a_coarse_step(dt):
+    # At 0 g the force's direction does not count, so the cockpit should turn as the aircraft
+    # does. A roll oscillating at 1.5 Hz (turbulence's band) at 20 deg/s: after the first
+    # second the cockpit's rate is within 10 % RMS of the aircraft's. (With the horizon's first
+    # step as long as the others, 0.2 s, each replanned first step lagged: 85 %.)
+    n = int(4.0 / dt)
+    rates = [np.array([0.0, 0.0, math.radians(20.0) * math.sin(2 * math.pi * 1.5 * k * dt)])
+             for k in range(n)]
+    samples = cue_samples.flight(rates, [np.zeros(3)] * n, dt=dt)
+    out = cue_samples.run(make_cueing("mpc", limits=LIMITS), samples, dt=dt)
+    w_a = np.array([P @ s.omega_body_rad_s for s in samples])[int(1.0 / dt):]
+    w_c = np.array([o.omega_I_rad_s for o in out])[int(1.0 / dt):]
+    assert np.sqrt(np.mean(np.sum((w_c - w_a) ** 2, axis=1))) \
+        < 0.1 * np.sqrt(np.mean(np.sum(w_a ** 2, axis=1)))
+
+
 def test_shipped_defaults_are_the_dataclass_defaults():
     assert load_cueing_params().mpc == MpcParams()
     assert CueingParams().mpc == MpcParams()
@@ -265,7 +287,7 @@ def test_a_user_file_changes_the_horizon(tmp_path):
     p.write_text("[mpc]\nhorizon_steps = 7\nstep_s = 0.02\n")
     cue = make_cueing("mpc", p)
     assert (cue.params.horizon_steps, cue.params.step_s) == (7, 0.02)
-    assert cue._n == 21
+    assert cue._n == 24  # 3 joints x (the sample interval + 7 steps)
 
 
 def test_bad_params_object_is_refused():

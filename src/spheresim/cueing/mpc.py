@@ -6,9 +6,14 @@ Prediction (causal)
     held at the current sample's over the horizon, in body (= cockpit) axes: a steady manoeuvre
     (a turn, a loop's pull, a roll) continues as it is. (The rates can instead decay with
     ``rate_prediction_time_constant_s``; held, the default, did best on the benchmark.) The
-    horizon is ``horizon_steps`` steps of ``step_s``. The decision variables are the joint
-    accelerations ``a_k`` (rad/s², held over each step, ``3 N`` of them); the joint rates and
-    angles follow exactly from the block's own state ``(q, qd)``.
+    horizon is a first step as long as the sample interval, then ``horizon_steps`` steps of
+    ``step_s`` (:func:`_horizon`; the maps are cached per sample interval): only the first
+    step's acceleration is applied before the next solve, so a first step as coarse as the
+    others made the cockpit reach a rate asked for now one coarse step later, at every sample,
+    a lag of ``step_s`` (a 1.5-Hz oscillation of turbulence was followed with 85 % error; 3 %
+    now). The decision variables are the joint accelerations ``a_k`` (rad/s², held over each
+    step, ``3 N`` of them); the joint rates and angles follow exactly from the block's own state
+    ``(q, qd)``.
 
 Cost, summed over the steps of the horizon (each term ``(error / scale)^2``, the scales in
 ``[mpc]``)
@@ -32,6 +37,16 @@ Cost, summed over the steps of the horizon (each term ``(error / scale)^2``, the
       held constant over the horizon, so its lead would add nothing to the prediction;
     - joint accelerations (``joint_accel_scale_rad_s2``): smoothness, and a unique solution at
       the gimbal lock.
+
+    The metric divides each channel by a still cockpit's error on the same flight, so the worth
+    of a degree of tilt against a degree per second of rotation differs from flight to flight.
+    The force term's weight is multiplied, each sample, by ``sf_direction_ratio_weight`` times
+    the ratio of a still cockpit's mean squared errors so far, rotation over force direction,
+    in units of the two scales (:class:`spheresim.perception.running.StillCockpitError`, with
+    the scales as a prior worth ``normalisation_prior_s``): the cost is then that weight's
+    mix of the two channels' squared ratios. Where standing still has the force right (a
+    coordinated turn) the force is kept; where it has it wrong anyway (a roll) the rotation is
+    given.
 
 Linearisation and limits
     The cockpit angular velocity is ``omega = S_I(q) qd`` (the inner ring's velocity Jacobian,
@@ -66,7 +81,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba as nb
 import numpy as np
@@ -83,6 +98,7 @@ from ..model.kinematics import (
     orientation_into,
     velocity_jacobians,
 )
+from ..perception.running import StillCockpitError
 from ..perception.vestibular import ROTATION_THRESHOLD_RAD_S, canal_model
 from .attitude import (
     CueTarget,
@@ -100,6 +116,48 @@ __all__ = ["MpcCueing", "felt_gravity_directions"]
 _TIMES_KEPT = 65536
 _GOOD = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
          osqp.SolverStatus.OSQP_MAX_ITER_REACHED, osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED}
+
+
+class _Horizon(NamedTuple):
+    """The horizon's linear maps for one set of step lengths (:func:`_horizon`)."""
+
+    obs: np.ndarray         # (N, nx): canal state now -> canal output at the end of step k
+    Hc: np.ndarray          # (N, N): rate difference over step j -> canal output, end of k
+    L: np.ndarray           # (N, N): accelerations -> joint-rate change at the end of step k
+    M: np.ndarray           # (N, N): accelerations -> joint-angle change at the end of step k
+    t_end_s: np.ndarray     # (N,): end of each step from now, s
+    rate_decay: np.ndarray  # (N,): the aircraft's predicted rate over step k, per unit now
+
+
+def _horizon(canal: tuple, steps_s: np.ndarray, rate_tau_s: float) -> _Horizon:
+    """The maps of a horizon of steps ``steps_s`` (s): the canal model (``(A, B, C, D)``, one
+    axis) discretised with a zero-order hold per step, ``x_{k+1} = Ad_k x_k + Bd_k e_k``,
+    ``y_k = C x_{k+1} + D e_k``; the accelerations ``a_j`` held over step ``j`` give
+    ``qd_k = qd_0 + sum_j h_j a_j`` and ``q_k = q_0 + t_k qd_0 + sum_j h_j (t_k - t_j + h_j / 2)
+    a_j`` (``t_k`` the end of step ``k``, ``j <= k``)."""
+    steps = np.asarray(steps_s, dtype=float)
+    N = len(steps)
+    disc = {h: cont2discrete(canal, h, method="zoh") for h in set(steps.tolist())}
+    Ad = [disc[h][0] for h in steps.tolist()]
+    Bd = [disc[h][1][:, 0] for h in steps.tolist()]
+    c, d = canal[2][0], float(canal[3][0, 0])
+    obs = np.empty((N, len(c)))
+    Phi = np.eye(len(c))
+    for k in range(N):
+        Phi = Ad[k] @ Phi
+        obs[k] = c @ Phi
+    Hc = np.zeros((N, N))
+    for j in range(N):
+        v = Bd[j]
+        for k in range(j, N):
+            if k > j:
+                v = Ad[k] @ v
+            Hc[k, j] = c @ v + (d if k == j else 0.0)
+    t_end = np.cumsum(steps)
+    low = np.tril(np.ones((N, N)))
+    L = steps[None, :] * low
+    M = steps[None, :] * (t_end[:, None] - t_end[None, :] + 0.5 * steps[None, :]) * low
+    return _Horizon(obs, Hc, L, M, t_end, np.exp(-t_end / rate_tau_s))
 
 
 def felt_gravity_directions(q: np.ndarray) -> np.ndarray:
@@ -285,33 +343,17 @@ class MpcCueing:
         self.params = p = params
         self._rate = None if limits is None else np.asarray(limits.rate_rad_s, dtype=float)
         self._accel = None if limits is None else np.asarray(limits.accel_rad_s2, dtype=float)
-        N, h = p.horizon_steps, p.step_s
-        self._N, self._h = N, h
-        # Canal model (one axis, 3 states), zero-order hold at the horizon step. Over the
-        # horizon y_k (end of step k) = C Ad^(k+1) x0 + sum_j (C Ad^(k-j) Bd + D [j = k]) e_j.
+        h = p.step_s
+        # The horizon: the sample interval (known at each step; step_s until the first), then
+        # horizon_steps steps of step_s; the maps of each interval seen are cached.
+        N = p.horizon_steps + 1
+        self._N = N
         canal = canal_model()
         self._canal = (canal.A, canal.B, canal.C, canal.D)
-        Ad, Bd, Cd, Dd, _ = cont2discrete(self._canal, h, method="zoh")
-        c, b = Cd[0], Bd[:, 0]
-        powers = [np.eye(len(b))]
-        for _ in range(N):
-            powers.append(Ad @ powers[-1])
-        self._obs = np.array([c @ powers[k + 1] for k in range(N)])  # (N, n)
-        markov = np.array([c @ powers[m] @ b for m in range(N)])
-        r = np.arange(N)
-        lag = r[:, None] - r[None, :]
-        self._Hc = np.where(lag >= 0, markov[np.clip(lag, 0, None)], 0.0)
-        self._Hc[r, r] += Dd[0, 0]
-        # Joint rates and angles at the end of step k from the accelerations a_j (j <= k):
-        # qd_k = qd0 + h sum a_j, q_k = q0 + (k+1) h qd0 + h^2 sum (k - j + 1/2) a_j.
-        low = (lag >= 0).astype(float)
-        self._L = h * low
-        self._M = h * h * (lag + 0.5) * low
-        self._Hc3 = np.kron(self._Hc, np.eye(3))
-        self._steps_h = h * (r + 1.0)
-        # The aircraft's rate over the horizon (the input over step k, taken at its end): the
-        # current one, decaying with the prediction's time constant (held if it is long).
-        self._rate_decay = np.exp(-self._steps_h / p.rate_prediction_time_constant_s)
+        self._horizons: dict[float, _Horizon] = {}
+        hz = self._horizon_for(h)
+        self._hz = hz
+        low = np.tril(np.ones((N, N)))  # the block lower-triangular pattern of the maps
         n = 3 * N
         self._n = n
         # Variables: the accelerations a (n), then the slacks s (n) of the canal output beyond
@@ -326,7 +368,7 @@ class MpcCueing:
         self._A_rows, self._A_cols = rows, cols
         self._A_full = np.zeros(pattern.shape)
         self._A_full[:n, :n] = eye
-        self._A_full[n:2 * n, :n] = np.kron(self._L, np.eye(3))
+        self._A_full[n:2 * n, :n] = np.kron(hz.L, np.eye(3))
         self._A_full[2 * n:3 * n, n:] = -eye
         self._A_full[3 * n:, n:] = eye
         self._A_indptr = np.concatenate([[0], np.cumsum(pattern.sum(axis=0))])
@@ -349,7 +391,7 @@ class MpcCueing:
         assert np.all(np.abs(lam.imag) == 0) and len(set(np.round(lam.real, 9))) == 3
         V_inv = np.linalg.inv(V.real)
         self._canal_modes = (V.real, V_inv @ canal.B[:, 0], V_inv, lam.real)
-        self._xe = np.zeros((len(b), 3))
+        self._xe = np.zeros((len(canal.B), 3))
         self._sol = np.zeros((N, 3))
         self._f_lp = np.zeros(3)
         self.q: np.ndarray | None = None
@@ -361,11 +403,26 @@ class MpcCueing:
         self._n_times = 0
         self.fallbacks = 0
 
+    def _horizon_for(self, dt: float) -> _Horizon:
+        """The horizon's maps for a sample interval ``dt`` (s; rounded to 0.1 ms for the
+        cache, which a jittered recording would otherwise fill)."""
+        key = max(round(dt, 4), 1e-4)
+        hz = self._horizons.get(key)
+        if hz is None:
+            if len(self._horizons) >= 64:
+                self._horizons.clear()
+            p = self.params
+            steps = np.concatenate([[key], np.full(p.horizon_steps, p.step_s)])
+            hz = self._horizons[key] = _horizon(self._canal, steps,
+                                                p.rate_prediction_time_constant_s)
+        return hz
+
     def _qp_warm(self) -> None:
         z = np.zeros(3)
         zn = np.zeros((self._N, 3))
-        _qp_terms(z, z, zn, zn, z, 1.0, 1.0, 1.0, self._xe, self._obs, self._Hc, self._L,
-                  self._M, self._steps_h)
+        hz = self._hz
+        _qp_terms(z, z, zn, zn, z, 1.0, 1.0, 1.0, self._xe, hz.obs, hz.Hc, hz.L, hz.M,
+                  hz.t_end_s)
 
     def _solve_warm(self) -> None:
         # Set OSQP up (its symbolic factorisation) now, not in the first step.
@@ -404,6 +461,12 @@ class MpcCueing:
         self.q = joint_angles(felt_force_start_orientation(sample, f))
         self.qd = np.zeros(3)
         self._f_lp = f.copy()
+        p = self.params
+        self._still = StillCockpitError(
+            prior_s=p.normalisation_prior_s,
+            rotation_scale_rad_s=math.radians(p.rotation_error_scale_deg_s),
+            direction_scale_rad=math.radians(p.sf_direction_error_scale_deg),
+            gravity_m_s2=p.gravity_m_s2)
         self._sol = np.zeros((self._N, 3))
         # Both pilots adapted to their own (constant) rate: the error state is the steady state
         # of the canal for the difference, cockpit at rest minus aircraft.
@@ -430,13 +493,14 @@ class MpcCueing:
         ``w_a``: the aircraft's current rate (3,), predicted to decay over the horizon."""
         assert self.q is not None
         p = self.params
-        w_pred = np.outer(self._rate_decay, w_a)
+        hz = self._hz
+        w_pred = np.outer(hz.rate_decay, w_a)
         return _qp_terms(
             self.q, self.qd, np.ascontiguousarray(a_nom), w_pred, u_a,
             rotation_weight / math.radians(p.rotation_error_scale_deg_s) ** 2,
             weight_f / math.radians(p.sf_direction_error_scale_deg) ** 2,
-            1.0 / p.joint_accel_scale_rad_s2 ** 2, self._xe, self._obs, self._Hc, self._L,
-            self._M, self._steps_h)
+            1.0 / p.joint_accel_scale_rad_s2 ** 2, self._xe, hz.obs, hz.Hc, hz.L, hz.M,
+            hz.t_end_s)
 
     def _solve(self, w_a: np.ndarray, u_a: np.ndarray, weight_f: float,
                a_nom: np.ndarray) -> np.ndarray | None:
@@ -450,6 +514,7 @@ class MpcCueing:
         hi[2 * n:3 * n] = self._thr - y0
         lo[3 * n:] = -self._thr - y0
         A = self._A_full
+        A[n:2 * n, :n] = np.kron(self._hz.L, np.eye(3))
         A[2 * n:3 * n, :n] = G_y
         A[3 * n:, :n] = G_y
         Ax = A[self._A_rows, self._A_cols]
@@ -487,12 +552,19 @@ class MpcCueing:
         if n_a <= 1e-3:
             weight_f = 0.0
         w_a = self._omega_a(sample)
-        # Nominal accelerations: the previous solution, shifted by dt (linear between the steps'
-        # middles, held at the end).
-        k, frac = divmod(dt / self._h, 1.0)
-        i = np.minimum(np.arange(self._N) + int(k), self._N - 1)
-        i1 = np.minimum(i + 1, self._N - 1)
-        a_nom = (1.0 - frac) * self._sol[i] + frac * self._sol[i1]
+        # The metric's division by a still cockpit's errors (perception.running): the force
+        # term's weight relative to the rotation's, as the ratio of those errors so far.
+        s_w = math.radians(p.rotation_error_scale_deg_s)
+        s_f = math.radians(p.sf_direction_error_scale_deg)
+        weight_f *= (p.sf_direction_ratio_weight * (s_f / s_w) ** 2
+                     * self._still.update(max(round(dt, 4), 1e-4), w_a, self._sf_I(sample)))
+        # Nominal accelerations: the previous solution at the middle of each new step, the new
+        # horizon starting dt later (held at the end).
+        old = self._hz
+        self._hz = hz = self._horizon_for(dt)
+        mid = dt + hz.t_end_s - 0.5 * np.diff(np.concatenate([[0.0], hz.t_end_s]))
+        i = np.minimum(np.searchsorted(old.t_end_s, mid), self._N - 1)
+        a_nom = self._sol[i]
         n = self._n
         a_nom = np.clip(a_nom.ravel(), self._lo[:n], self._hi[:n]).reshape(self._N, 3)
         x = self._solve(w_a, u_a, weight_f, a_nom)

@@ -45,9 +45,9 @@ The weight ``k`` (gain scheduling)
     aircraft pilot's perceived rotation beyond the thresholds; the perceived force's angle from
     the seat beyond its threshold, weighted as the metric), starting from ``s_w^2`` and
     ``s_f^2`` worth ``normalisation_prior_s`` of flight, ``s_w^2`` also a floor of ``R0``
-    (:class:`_StillCockpitError`). The LQ cost is then the sum of the two channels' squared
-    ratios. The gain is designed on a grid of ``k`` (:data:`WEIGHT_GRID`) and interpolated in
-    ``log k``.
+    (:class:`spheresim.perception.running.StillCockpitError`). The LQ cost is then the sum of
+    the two channels' squared ratios. The gain is designed on a grid of ``k``
+    (:data:`WEIGHT_GRID`) and interpolated in ``log k``.
 
 What it is not
     The metric's dead zones (the perception thresholds) are not quadratic and are left out (a
@@ -87,15 +87,14 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import linalg, signal
+from scipy import linalg
 
 from ..blocks import readonly_array, time_step
 from ..model.inverse_kinematics import joint_angles
 from ..model.kinematics import orientation, velocity_jacobians
+from ..perception.running import StillCockpitError, sampled_siso
 from ..perception.vestibular import (
-    ROTATION_THRESHOLD_RAD_S,
     canal_model,
-    direction_threshold_rad,
     otolith_model,
 )
 from .attitude import (
@@ -153,26 +152,14 @@ class AxisDesign:
     K: np.ndarray
 
 
-def _discrete_siso(model: Any, h: float):
-    """``(Ad, Bd, Cd, Dd)`` of a SISO model sampled every ``h`` s with a first-order hold (the
-    input linear between samples), as :mod:`spheresim.perception.vestibular` runs it on a
-    trace: the sampled pilot's perception is the metric's. A model without states is a gain."""
-    A = np.atleast_2d(np.asarray(model.A, float))
-    if A.size == 0:
-        return (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)),
-                np.atleast_2d(np.asarray(model.D, float)))
-    Ad, Bd, Cd, Dd, _ = signal.cont2discrete((A, model.B, model.C, model.D), h, method="foh")
-    return Ad, Bd, Cd, np.atleast_2d(Dd)
-
-
 def _discrete(par: OptimalParams, h: float, canal: Any, otolith: Any):
     """The augmented discrete system ``X+ = A X + B u + noise`` of one tilt axis and its cost
     outputs ``y = C X + D u`` (rotation error, direction error, rate, tilt), for a decision
     made at sample ``k`` with ``X = (z_c, z_o, x_{k-1}, a_k, w_k)``: the rate ``u_k`` is the
     cockpit's over ``(t_{k-1}, t_k]``, so ``x_k = x_{k-1} + h u_k``, and the pilots perceive
     ``u_k - w_k`` and ``x_k - a_k`` at ``t_k``."""
-    Ac, Bc, Cc, Dc = _discrete_siso(canal, h)
-    Ao, Bo, Co, Do = _discrete_siso(otolith, h)
+    Ac, Bc, Cc, Dc = sampled_siso(canal, h)
+    Ao, Bo, Co, Do = sampled_siso(otolith, h)
     nc, no = Ac.shape[0], Ao.shape[0]
     ii = nc + no
     ix = ii + 1
@@ -285,65 +272,6 @@ def gain_schedule(par: OptimalParams, dt_s: float) -> tuple[np.ndarray, np.ndarr
     return Ks, d.Ad, d.Bd
 
 
-@functools.lru_cache(maxsize=32)
-def _aircraft_filters(dt_s: float):
-    """The canal and otolith models sampled every ``dt_s`` (first-order hold, as the metric)."""
-    return _discrete_siso(canal_model(), dt_s), _discrete_siso(otolith_model(), dt_s)
-
-
-class _StillCockpitError:
-    """Causal estimate of the metric's denominators: the mean squared perceived errors of a
-    still cockpit so far (the aircraft pilot's perceived rotation beyond the thresholds; the
-    g-weighted perceived force direction's angle from upright beyond its threshold), each
-    starting from a prior worth ``prior_s`` seconds of flight."""
-
-    def __init__(self, par: OptimalParams) -> None:
-        self.par = par
-        self.started = False
-        self.zc = self.zo = np.zeros((0, 3))  # canal, otolith states (per axis in columns)
-        self.u_last = np.array([0.0, -1.0, 0.0])  # upright until a force is seen
-        self.n_rot = self.n_sf = self.sum_rot = self.sum_sf = 0.0
-        self.weight = 1.0  # the metric's weight of the direction now (perceived size, in g)
-
-    def update(self, h: float, w_a: np.ndarray, f_a: np.ndarray) -> float:
-        """Advance by one sample; returns ``(R0 / S0) (s_f / s_w)^2``: the factor on the force
-        term's weight that makes the LQ cost the sum of the two channels' squared ratios."""
-        par = self.par
-        (Ac, Bc, Cc, Dc), (Ao, Bo, Co, Do) = _aircraft_filters(h)
-        n = float(np.linalg.norm(f_a))
-        u = f_a / n if n > 1e-9 else self.u_last  # free fall: the last direction (as the metric)
-        v = np.stack([w_a, u, f_a])  # (3 signals, 3 axes)
-        if not self.started:  # adapted to the first sample
-            self.zc = np.linalg.solve(np.eye(len(Ac)) - Ac, Bc[:, :1] @ v[None, 0])
-            self.zo = np.linalg.solve(np.eye(len(Ao)) - Ao, Bo[:, :1] @ v[1:].reshape(1, 6))
-            self.started = True
-            prior = par.normalisation_prior_s / h
-            self.n_rot, self.n_sf = prior, prior
-            self.sum_rot = prior * math.radians(par.rotation_error_scale_deg_s) ** 2
-            self.sum_sf = prior * math.radians(par.sf_direction_error_scale_deg) ** 2
-        self.u_last = u
-        p_w = Cc @ self.zc + Dc * v[0]
-        po = (Co @ self.zo + Do * v[1:].reshape(1, 6)).reshape(2, 3)
-        self.zc = Ac @ self.zc + Bc @ v[None, 0]
-        self.zo = Ao @ self.zo + Bo @ v[1:].reshape(1, 6)
-        e = np.maximum(np.abs(p_w[0]) - ROTATION_THRESHOLD_RAD_S, 0.0)
-        self.sum_rot += float(e @ e)
-        self.n_rot += 1.0
-        d = po[0]
-        theta = math.atan2(math.hypot(d[0], d[2]), -d[1])
-        k = min(1.0, float(np.linalg.norm(po[1])) / par.gravity_m_s2)
-        es = max(theta - direction_threshold_rad(gravity_m_s2=par.gravity_m_s2), 0.0)
-        self.sum_sf += k * es * es
-        self.n_sf += k
-        self.weight = k
-        # The rotation scale is also a floor: on a flight that has not rotated (a take-off
-        # roll) the estimate would go to zero and with it the weight of the force.
-        r0 = max(self.sum_rot / self.n_rot, math.radians(par.rotation_error_scale_deg_s) ** 2)
-        s0 = self.sum_sf / self.n_sf
-        return (r0 / max(s0, 1e-30)) * (par.sf_direction_error_scale_deg
-                                        / par.rotation_error_scale_deg_s) ** 2
-
-
 def tilt_coordinates(u: np.ndarray) -> np.ndarray:
     """Tilt coordinates ``(x1, x2)`` of a unit direction ``u`` (cockpit axes) about upright
     ``(0, -1, 0)``: azimuthal equidistant (their norm is the angle from upright, rad), as in
@@ -422,7 +350,12 @@ class OptimalCueing:
         # Adapted start: the filters at the steady state of the first sample's errors, set on
         # the first step, when the sample period (the filters' discretisation) is known.
         self._pending = self._axes_state(felt_gravity_direction_I(self._R), f, w_a)
-        self._still = _StillCockpitError(self.params)
+        par = self.params
+        self._still = StillCockpitError(
+            prior_s=par.normalisation_prior_s,
+            rotation_scale_rad_s=math.radians(par.rotation_error_scale_deg_s),
+            direction_scale_rad=math.radians(par.sf_direction_error_scale_deg),
+            gravity_m_s2=par.gravity_m_s2)
         self._z[:] = 0.0
         self._reset = True
         return self._target(sample, f, limited=False)
@@ -446,7 +379,8 @@ class OptimalCueing:
         w_a = P @ np.asarray(sample.omega_body_rad_s, dtype=float)
         u_s = felt_gravity_direction_I(self._R)
         X = self._axes_state(u_s, f, w_a)
-        ratio = self._still.update(h, w_a, f)
+        ratio = self._still.update(h, w_a, f) * (par.sf_direction_error_scale_deg
+                                                 / par.rotation_error_scale_deg_s) ** 2
         kg = self._still.weight  # the metric's weight: the perceived force's size, in g
         weight = math.log(max(kg * ratio, 1e-300))
         lg = np.log(WEIGHT_GRID)

@@ -126,16 +126,25 @@ class MpcParams:
     Attributes
     ----------
     horizon_steps : int
-        Steps of the prediction horizon, -.
+        Steps of ``step_s`` in the prediction horizon after its first step (the sample
+        interval), -.
     step_s : float
-        Length of one horizon step, s.
+        Length of those horizon steps, s.
     rotation_error_scale_deg_s : float
         Perceived rotation error beyond the threshold (deg/s) of unit cost.
     rotation_quadratic_weight : float
         Weight, 0-1, of the whole perceived rotation error (below the threshold too) beside its
         part beyond the threshold, -.
     sf_direction_error_scale_deg : float
-        Felt-force direction error (deg, at 1 g or more) of unit cost.
+        Felt-force direction error (deg, at 1 g or more) of unit cost, before the
+        normalisation below.
+    sf_direction_ratio_weight : float
+        Weight of the force-direction channel's squared ratio (its error over a still
+        cockpit's) against the rotation channel's, -.
+    normalisation_prior_s : float
+        Weight, in seconds of flight, of the two scales as the prior of the causal estimate of
+        a still cockpit's errors (the metric's denominators) that weigh the two terms; very
+        long: fixed weights, s.
     joint_accel_scale_rad_s2 : float
         Joint acceleration (rad/s²) of unit cost (smoothness).
     sf_lowpass_cutoff_rad_s : float
@@ -150,10 +159,12 @@ class MpcParams:
     """
 
     horizon_steps: int = 10
-    step_s: float = 0.1
+    step_s: float = 0.2
     rotation_error_scale_deg_s: float = 3.0
     rotation_quadratic_weight: float = 0.1
     sf_direction_error_scale_deg: float = 2.0
+    sf_direction_ratio_weight: float = 15.0
+    normalisation_prior_s: float = 2.0
     joint_accel_scale_rad_s2: float = 20.0
     sf_lowpass_cutoff_rad_s: float = 2.0
     rate_prediction_time_constant_s: float = 1e6
@@ -264,6 +275,8 @@ _RULES: dict[str, dict[str, tuple[str, str]]] = {
         "rotation_error_scale_deg_s": ("positive", "a positive number (deg/s)"),
         "rotation_quadratic_weight": ("fraction", "a number from 0 to 1"),
         "sf_direction_error_scale_deg": ("positive", "a positive number (deg)"),
+        "sf_direction_ratio_weight": ("nonnegative", "a number >= 0"),
+        "normalisation_prior_s": ("positive", "a positive number (s)"),
         "joint_accel_scale_rad_s2": ("positive", "a positive number (rad/s^2)"),
         "sf_lowpass_cutoff_rad_s": ("positive", "a positive number (rad/s)"),
         "rate_prediction_time_constant_s": ("positive", "a positive number (s)"),

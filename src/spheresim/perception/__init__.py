@@ -6,6 +6,8 @@ cue-quality metric that judges a motion cueing by what the pilot perceives.
 - :mod:`spheresim.perception.metrics`: perceived-motion error between the aircraft's pilot and
   the simulator's, per channel (angular velocity, specific-force direction), beside a still
   cockpit's, and their ratio; the felt force at the pilot's head offset.
+- :mod:`spheresim.perception.running`: the metric's still-cockpit errors estimated causally,
+  sample by sample, for cueing laws that weigh the two channels as the metric divides them.
 """
 
 from .metrics import (
