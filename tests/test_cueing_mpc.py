@@ -247,6 +247,31 @@ def test_a_fast_rotation_is_followed_without_the_lag_of_a_coarse_step(dt):
         < 0.1 * np.sqrt(np.mean(np.sum(w_a ** 2, axis=1)))
 
 
+def test_a_live_start_begins_where_the_machine_is():
+    # Pressed 36 deg off the seat from the first sample on (7 m/s^2 forward): restarted at the
+    # machine's joint angles (the live chain's restarts, FrontEnd.reset(start_at_anchor=True)),
+    # the cockpit starts there, upright, and the force term turns the felt force to the
+    # aircraft's within the machine's limits: within 6 deg after 10 s, 3 deg after 20 s.
+    from spheresim.pipeline.front import FrontEnd
+
+    a = 7.0
+    samples = flight([(0.0, 0.0, 0.0)] * 2000, [(a, 0.0, -G)] * 2000)
+    want = math.atan(a / G)
+    fe = FrontEnd(LIMITS, cueing="mpc")
+    step = fe.reset(samples[0], q_anchor=np.zeros(3), start_at_anchor=True)
+    up = np.array([0.0, -1.0, 0.0])
+    assert np.array_equal(step.q_target, np.zeros(3))
+    assert angle(step.target.felt_gravity_I, up) == 0.0
+    tilts = []
+    for s in samples[1:]:
+        target, _ = fe.target(s, DT)
+        tilts.append(angle(target.felt_gravity_I, up))
+    assert abs(tilts[999] - want) < math.radians(6.0)
+    assert abs(tilts[-1] - want) < math.radians(3.0)
+    with pytest.raises(InputError, match="q_start"):
+        MpcCueing().reset(samples[0], q_start=np.array([0.0, np.inf, 0.0]))
+
+
 def test_shipped_defaults_are_the_dataclass_defaults():
     assert load_cueing_params().mpc == MpcParams()
     assert CueingParams().mpc == MpcParams()

@@ -336,6 +336,9 @@ class MpcCueing:
     """
 
     mode = "mpc"
+    #: Its start may be any orientation (:meth:`reset`'s ``q_start``): the force term brings
+    #: the felt force in from there.
+    starts_anywhere = True
 
     def __init__(self, params: CueingParams | MpcParams | None = None, *,
                  limits: Any = None) -> None:
@@ -453,12 +456,19 @@ class MpcCueing:
             raise InputError(f"omega_body_rad_s: expected 3 finite numbers (rad/s), got {w!r}")
         return P @ w
 
-    def reset(self, sample: Any) -> CueTarget:
+    def reset(self, sample: Any, *, q_start: np.ndarray | None = None) -> CueTarget:
         """Start on ``sample`` (as the perceptual mode: the aircraft's attitude without heading,
         turned so that the felt force points along the aircraft's specific force, at rest; the
-        pilot adapted to the aircraft's rate); returns the target for it."""
+        pilot adapted to the aircraft's rate), or at the joint angles ``q_start`` (rad) if
+        given (where the machine is, for a live start); returns the target for it."""
         f = self._sf_I(sample)
-        self.q = joint_angles(felt_force_start_orientation(sample, f))
+        if q_start is None:
+            self.q = joint_angles(felt_force_start_orientation(sample, f))
+        else:
+            q0 = np.asarray(q_start, dtype=float)
+            if q0.shape != (3,) or not np.all(np.isfinite(q0)):
+                raise InputError(f"q_start = {q_start!r}; expected 3 finite joint angles (rad)")
+            self.q = q0.copy()
         self.qd = np.zeros(3)
         self._f_lp = f.copy()
         p = self.params

@@ -120,9 +120,10 @@ class FrontEnd:
         sample's step (a zero-length segment at rest).
 
         ``start_at_anchor``: a cueing whose start is free (``starts_anywhere``: the perceptual
-        mode) starts with the cockpit at ``q_anchor`` itself, where the machine is, instead of
-        at the orientation the sample's force asks for; its tilt coordination then brings the
-        felt force in below the rotation threshold. The live chain's restarts use it: a
+        and model-predictive modes) starts with the cockpit at ``q_anchor`` itself, where the
+        machine is, instead of at the orientation the sample's force asks for; its tilt
+        coordination (the perceptual mode's below the rotation threshold) then brings the felt
+        force in. The live chain's restarts use it: a
         restart on one sample would otherwise take that sample's force, a transient as often
         as not, as the cockpit's start (runtime.md)."""
         anchor = None if q_anchor is None else np.asarray(q_anchor, float)
