@@ -471,12 +471,7 @@ class MpcCueing:
             self.q = q0.copy()
         self.qd = np.zeros(3)
         self._f_lp = f.copy()
-        p = self.params
-        self._still = StillCockpitError(
-            prior_s=p.normalisation_prior_s,
-            rotation_scale_rad_s=math.radians(p.rotation_error_scale_deg_s),
-            direction_scale_rad=math.radians(p.sf_direction_error_scale_deg),
-            gravity_m_s2=p.gravity_m_s2)
+        self._still = StillCockpitError.from_params(self.params)
         self._sol = np.zeros((self._N, 3))
         # Both pilots adapted to their own (constant) rate: the error state is the steady state
         # of the canal for the difference, cockpit at rest minus aircraft.

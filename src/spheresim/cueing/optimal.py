@@ -350,12 +350,7 @@ class OptimalCueing:
         # Adapted start: the filters at the steady state of the first sample's errors, set on
         # the first step, when the sample period (the filters' discretisation) is known.
         self._pending = self._axes_state(felt_gravity_direction_I(self._R), f, w_a)
-        par = self.params
-        self._still = StillCockpitError(
-            prior_s=par.normalisation_prior_s,
-            rotation_scale_rad_s=math.radians(par.rotation_error_scale_deg_s),
-            direction_scale_rad=math.radians(par.sf_direction_error_scale_deg),
-            gravity_m_s2=par.gravity_m_s2)
+        self._still = StillCockpitError.from_params(self.params)
         self._z[:] = 0.0
         self._reset = True
         return self._target(sample, f, limited=False)

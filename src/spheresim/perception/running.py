@@ -89,6 +89,16 @@ class StillCockpitError:
         self.n_rot = self.n_sf = self.sum_rot = self.sum_sf = 0.0
         self.weight = 1.0
 
+    @classmethod
+    def from_params(cls, par: Any) -> StillCockpitError:
+        """From a cueing mode's parameters: ``normalisation_prior_s`` (s), the scales
+        ``rotation_error_scale_deg_s`` (deg/s) and ``sf_direction_error_scale_deg`` (deg),
+        ``gravity_m_s2``."""
+        return cls(prior_s=par.normalisation_prior_s,
+                   rotation_scale_rad_s=math.radians(par.rotation_error_scale_deg_s),
+                   direction_scale_rad=math.radians(par.sf_direction_error_scale_deg),
+                   gravity_m_s2=par.gravity_m_s2)
+
     def update(self, h: float, w_a: np.ndarray, f_a: np.ndarray) -> float:
         """Advance by one sample of period ``h`` (s) with the aircraft's angular velocity
         ``w_a`` (rad/s) and specific force ``f_a`` (m/s²), cockpit axes; returns ``R0 / S0``,
