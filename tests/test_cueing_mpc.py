@@ -272,6 +272,22 @@ def test_a_live_start_begins_where_the_machine_is():
         MpcCueing().reset(samples[0], q_start=np.array([0.0, np.inf, 0.0]))
 
 
+def test_a_jittered_source_keeps_the_horizons_cache_bounded_and_the_limits():
+    # A live source's sample intervals vary; the horizon's maps are cached per interval
+    # (rounded to 0.1 ms) and the cache is bounded. The rates stay within the limits.
+    rng = np.random.default_rng(5)
+    n = 400
+    rates = [np.array([0.5 * math.sin(0.05 * k), 0.2, 0.8 * math.cos(0.03 * k)]) for k in range(n)]
+    samples = flight(rates, [np.array([2.0, 1.0, -G])] * n)
+    cue = make_cueing("mpc", limits=LIMITS)
+    cue.reset(samples[0])
+    for s in samples[1:]:
+        cue.step(s, float(rng.uniform(0.005, 0.025)))
+        assert len(cue._horizons) <= 64
+        assert np.all(np.abs(cue.qd) <= LIMITS.rate_rad_s * (1 + 1e-9))
+    assert cue.fallbacks == 0
+
+
 def test_shipped_defaults_are_the_dataclass_defaults():
     assert load_cueing_params().mpc == MpcParams()
     assert CueingParams().mpc == MpcParams()

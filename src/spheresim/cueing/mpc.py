@@ -127,6 +127,7 @@ class _Horizon(NamedTuple):
     M: np.ndarray           # (N, N): accelerations -> joint-angle change at the end of step k
     t_end_s: np.ndarray     # (N,): end of each step from now, s
     rate_decay: np.ndarray  # (N,): the aircraft's predicted rate over step k, per unit now
+    L3: np.ndarray          # (3N, 3N): kron(L, I3), the rate rows of the constraint matrix
 
 
 def _horizon(canal: tuple, steps_s: np.ndarray, rate_tau_s: float) -> _Horizon:
@@ -157,7 +158,7 @@ def _horizon(canal: tuple, steps_s: np.ndarray, rate_tau_s: float) -> _Horizon:
     low = np.tril(np.ones((N, N)))
     L = steps[None, :] * low
     M = steps[None, :] * (t_end[:, None] - t_end[None, :] + 0.5 * steps[None, :]) * low
-    return _Horizon(obs, Hc, L, M, t_end, np.exp(-t_end / rate_tau_s))
+    return _Horizon(obs, Hc, L, M, t_end, np.exp(-t_end / rate_tau_s), np.kron(L, np.eye(3)))
 
 
 def felt_gravity_directions(q: np.ndarray) -> np.ndarray:
@@ -371,7 +372,7 @@ class MpcCueing:
         self._A_rows, self._A_cols = rows, cols
         self._A_full = np.zeros(pattern.shape)
         self._A_full[:n, :n] = eye
-        self._A_full[n:2 * n, :n] = np.kron(hz.L, np.eye(3))
+        self._A_full[n:2 * n, :n] = hz.L3
         self._A_full[2 * n:3 * n, n:] = -eye
         self._A_full[3 * n:, n:] = eye
         self._A_indptr = np.concatenate([[0], np.cumsum(pattern.sum(axis=0))])
@@ -519,7 +520,7 @@ class MpcCueing:
         hi[2 * n:3 * n] = self._thr - y0
         lo[3 * n:] = -self._thr - y0
         A = self._A_full
-        A[n:2 * n, :n] = np.kron(self._hz.L, np.eye(3))
+        A[n:2 * n, :n] = self._hz.L3
         A[2 * n:3 * n, :n] = G_y
         A[3 * n:, :n] = G_y
         Ax = A[self._A_rows, self._A_cols]

@@ -43,9 +43,11 @@ def sampled_siso(model: Any, h: float):
     return Ad, Bd, Cd, np.atleast_2d(Dd)
 
 
-@functools.lru_cache(maxsize=32)
+@functools.lru_cache(maxsize=256)
 def _aircraft_filters(dt_s: float):
-    """The canal and otolith models sampled every ``dt_s`` (first-order hold, as the metric)."""
+    """The canal and otolith models sampled every ``dt_s`` (first-order hold, as the metric).
+    Cached: a live source's jittered intervals, rounded to 0.1 ms by the callers, take a few
+    dozen entries, each small."""
     return sampled_siso(canal_model(), dt_s), sampled_siso(otolith_model(), dt_s)
 
 
