@@ -44,9 +44,9 @@ Cost, summed over the steps of the horizon (each term ``(error / scale)^2``, the
     the ratio of a still cockpit's mean squared errors so far, rotation over force direction,
     in units of the two scales (:class:`spheresim.perception.running.StillCockpitError`, with
     the scales as a prior worth ``normalisation_prior_s``): the cost is then that weight's
-    mix of the two channels' squared ratios. Where standing still has the force right (a
-    coordinated turn) the force is kept; where it has it wrong anyway (a roll) the rotation is
-    given.
+    mix of the two channels' squared ratios. Where standing still has the force right (a light
+    aircraft's steep turns: 1.8 deg) the force weighs more; where it has it wrong anyway (a
+    roll: 70 deg) the rotation does.
 
 Linearisation and limits
     The cockpit angular velocity is ``omega = S_I(q) qd`` (the inner ring's velocity Jacobian,
@@ -551,7 +551,8 @@ class MpcCueing:
             return self.reset(sample)
         p = self.params
         c = p.sf_lowpass_cutoff_rad_s
-        self._f_lp = self._f_lp + (1.0 - math.exp(-c * dt)) * (self._sf_I(sample) - self._f_lp)
+        f = self._sf_I(sample)
+        self._f_lp = self._f_lp + (1.0 - math.exp(-c * dt)) * (f - self._f_lp)
         n_a = float(np.linalg.norm(self._f_lp))
         weight_f = min(1.0, n_a / p.gravity_m_s2)
         u_a = self._f_lp / n_a if n_a > 1e-3 else np.zeros(3)
@@ -563,7 +564,7 @@ class MpcCueing:
         s_w = math.radians(p.rotation_error_scale_deg_s)
         s_f = math.radians(p.sf_direction_error_scale_deg)
         weight_f *= (p.sf_direction_ratio_weight * (s_f / s_w) ** 2
-                     * self._still.update(max(round(dt, 4), 1e-4), w_a, self._sf_I(sample)))
+                     * self._still.update(max(round(dt, 4), 1e-4), w_a, f))
         # Nominal accelerations: the previous solution at the middle of each new step, the new
         # horizon starting dt later (held at the end).
         old = self._hz
