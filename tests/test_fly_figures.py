@@ -60,15 +60,20 @@ def test_the_continuous_angles_are_the_same_orientation(rates, start):
     near = np.abs(np.cos(c[:, 1])) < np.sin(np.radians(NEAR_VERTICAL_DEG)) + 1e-12
     assert np.all(err[~near] < 1e-6)  # the same orientation ...
     assert np.all(err[near] <= np.pi * np.radians(NEAR_VERTICAL_DEG) + 1e-9)  # ... or near it
-    # continuous: pitch (rate q cos(roll) - r sin(roll)) never steps more than the rotation
-    # per sample
-    max_step = max(np.linalg.norm(w) for w in rates) * 0.01
+    # continuous: pitch, the nose's elevation, never steps more than the nose moved (the
+    # angle between successive body x axes, from the matrices), away from the vertical ...
+    nose = R[:, :, 0]
+    moved = np.arctan2(np.linalg.norm(np.cross(nose[1:], nose[:-1]), axis=1),
+                       np.sum(nose[1:] * nose[:-1], axis=1))
     step = np.abs(np.diff(c[:, 1]))
-    held = near[1:] | near[:-1]  # a step into or out of a held (near-vertical) sample
-    assert np.all(step[~held] <= max_step + 1e-9)
-    # ... and there by no more than the near-vertical allowance (the pitch of a held sample is
-    # off by at most the distance to the vertical that makes it held)
-    assert np.all(step[held] <= max_step + np.radians(NEAR_VERTICAL_DEG) + 1e-9)
+    far = np.abs(np.degrees(recorded(R)[:, 1])) < 85.0
+    assert np.all(step[far[1:] & far[:-1]] <= moved[far[1:] & far[:-1]] + 1e-9)
+    # ... and near it by no more than the near-vertical allowance: over the top (pitch beyond
+    # 90 deg, a loop's) only where the nose passed within about the allowance of the vertical,
+    # and a held sample's pitch off by at most the distance that makes it held
+    assert np.all(step <= moved + np.radians(NEAR_VERTICAL_DEG) + 1e-9)
+    assert np.all(step <= max(np.linalg.norm(w) for w in rates) * 0.01
+                  + np.radians(NEAR_VERTICAL_DEG) + 1e-9)
 
 
 def test_the_cockpit_curve_starts_on_the_aircraft_branch_without_a_jump():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -38,11 +39,15 @@ def continuous_euler_deg(euler_rad: np.ndarray, *,
     Every orientation has two Euler triples, ``(roll, pitch, heading)`` and
     ``(roll + 180, 180 - pitch, heading + 180)`` (deg). Recorders give the one with
     ``|pitch| <= 90``, so in a loop pitch draws a triangle while roll and heading jump by 180 at
-    the vertical: a roll that never happened. Here each sample takes the triple whose pitch is
-    nearest to the pitch extrapolated from the two samples before (a loop keeps climbing
-    through 90 deg), and the multiples of 360 deg nearest to the previous sample; within
-    :data:`NEAR_VERTICAL_DEG` of the vertical, where only heading -+ roll is defined, roll is
-    held and heading carries that combination. The first sample keeps its roll and pitch and its
+    the vertical: a roll that never happened. Here each sample takes, of the triples whose pitch
+    steps by no more than the nose moved since the sample before (plus the allowance of
+    :data:`NEAR_VERTICAL_DEG`: over the top only where the nose passed through, or nearly
+    through, the vertical), the one whose roll and heading are nearest the previous sample's
+    (a loop keeps climbing through 90 deg; a nose passing beside the vertical stays below it),
+    and the multiples of 360 deg nearest to the previous sample; within
+    :data:`NEAR_VERTICAL_DEG` of the vertical, where only heading -+ roll is defined, the
+    triple nearest the pitch extrapolated from the two samples before, roll held and heading
+    carrying that combination. The first sample keeps its roll and pitch and its
     heading in (-180, 180], so a right roll is positive as in the recorder's column.
 
     Parameters
@@ -76,13 +81,29 @@ def continuous_euler_deg(euler_rad: np.ndarray, *,
                  for c in ((r, p, h), (r + np.pi, np.pi - p, h + np.pi))]
         out[0] = min(cands, key=lambda c: float(np.sum((c - ref) ** 2)))
     vertical = np.sin(np.radians(90.0 - NEAR_VERTICAL_DEG))
+    allowance = np.radians(NEAR_VERTICAL_DEG)
+    # The nose's direction (NED) of each sample: the same for both triples of a sample.
+    cp = np.cos(e[:, 1])
+    nose = np.stack([cp * np.cos(e[:, 2]), cp * np.sin(e[:, 2]), -np.sin(e[:, 1])], axis=1)
     for k in range(1, len(e)):
         prev = out[k - 1]
         pred = prev[1] + (prev[1] - out[k - 2, 1] if k >= 2 else 0.0)
         r, p, h = e[k]
         flips = ((r, p, h), (r + np.pi, np.pi - p, h + np.pi))
-        r, p, h = min(flips, key=lambda c: abs(near(c[1], pred) - pred))
-        p = near(p, pred)
+        # A triple may step its pitch by no more than the nose moved (plus the near-vertical
+        # allowance): over the top only where the nose passed (nearly) through the vertical.
+        moved = math.atan2(float(np.linalg.norm(np.cross(nose[k], nose[k - 1]))),
+                           float(nose[k] @ nose[k - 1])) + allowance
+        ok = [c for c in flips if abs(near(c[1], prev[1]) - prev[1]) <= moved]
+        ok = ok or [min(flips, key=lambda c: abs(near(c[1], prev[1]) - prev[1]))]
+        if abs(np.sin(p)) > vertical:  # roll and heading undefined: keep the pitch's trend
+            r, p, h = min(ok, key=lambda c: abs(near(c[1], pred) - pred))
+        else:
+            # The triple nearest the previous one in roll and heading: a loop through the
+            # vertical keeps them (the other triple jumps by 180 deg in both).
+            r, p, h = min(ok, key=lambda c: (abs(near(c[0], prev[0]) - prev[0])
+                                             + abs(near(c[2], prev[2]) - prev[2])))
+        p = near(p, prev[1])
         s = np.sin(p)
         if abs(s) > vertical:
             # heading - roll (nose up) or heading + roll (nose down) is what the attitude fixes
