@@ -130,6 +130,12 @@ class _Horizon(NamedTuple):
     L3: np.ndarray          # (3N, 3N): kron(L, I3), the rate rows of the constraint matrix
 
 
+def _interval_key(dt_s: float) -> float:
+    """A sample interval rounded to 0.1 ms (at least 0.1 ms), s: the key of the cached maps
+    and filters, which a jittered source's intervals would otherwise fill one per sample."""
+    return max(round(dt_s, 4), 1e-4)
+
+
 def _horizon(canal: tuple, steps_s: np.ndarray, rate_tau_s: float) -> _Horizon:
     """The maps of a horizon of steps ``steps_s`` (s): the canal model (``(A, B, C, D)``, one
     axis) discretised with a zero-order hold per step, ``x_{k+1} = Ad_k x_k + Bd_k e_k``,
@@ -408,9 +414,8 @@ class MpcCueing:
         self.fallbacks = 0
 
     def _horizon_for(self, dt: float) -> _Horizon:
-        """The horizon's maps for a sample interval ``dt`` (s; rounded to 0.1 ms for the
-        cache, which a jittered recording would otherwise fill)."""
-        key = max(round(dt, 4), 1e-4)
+        """The horizon's maps for a sample interval ``dt`` (s; :func:`_interval_key`)."""
+        key = _interval_key(dt)
         hz = self._horizons.get(key)
         if hz is None:
             if len(self._horizons) >= 64:
@@ -564,7 +569,7 @@ class MpcCueing:
         s_w = math.radians(p.rotation_error_scale_deg_s)
         s_f = math.radians(p.sf_direction_error_scale_deg)
         weight_f *= (p.sf_direction_ratio_weight * (s_f / s_w) ** 2
-                     * self._still.update(max(round(dt, 4), 1e-4), w_a, f))
+                     * self._still.update(_interval_key(dt), w_a, f))
         # Nominal accelerations: the previous solution at the middle of each new step, the new
         # horizon starting dt later (held at the end).
         old = self._hz

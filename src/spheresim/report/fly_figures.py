@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +9,8 @@ from matplotlib.figure import Figure
 
 from ..model.kinematics import ring_orientations
 from ..model.machine import AXES
+from ..rotations import angle_between
+from ..sources.base import euler321_to_R
 from .perception_figures import plot_perception
 from .thesis_figures import save_figure
 
@@ -82,9 +83,8 @@ def continuous_euler_deg(euler_rad: np.ndarray, *,
         out[0] = min(cands, key=lambda c: float(np.sum((c - ref) ** 2)))
     vertical = np.sin(np.radians(90.0 - NEAR_VERTICAL_DEG))
     allowance = np.radians(NEAR_VERTICAL_DEG)
-    # The nose's direction (NED) of each sample: the same for both triples of a sample.
-    cp = np.cos(e[:, 1])
-    nose = np.stack([cp * np.cos(e[:, 2]), cp * np.sin(e[:, 2]), -np.sin(e[:, 1])], axis=1)
+    # The nose's direction (body x in NED) of each sample: the same for both triples.
+    nose = np.ascontiguousarray(euler321_to_R(e[:, 0], e[:, 1], e[:, 2])[:, :, 0])
     for k in range(1, len(e)):
         prev = out[k - 1]
         pred = prev[1] + (prev[1] - out[k - 2, 1] if k >= 2 else 0.0)
@@ -92,8 +92,7 @@ def continuous_euler_deg(euler_rad: np.ndarray, *,
         flips = ((r, p, h), (r + np.pi, np.pi - p, h + np.pi))
         # A triple may step its pitch by no more than the nose moved (plus the near-vertical
         # allowance): over the top only where the nose passed (nearly) through the vertical.
-        moved = math.atan2(float(np.linalg.norm(np.cross(nose[k], nose[k - 1]))),
-                           float(nose[k] @ nose[k - 1])) + allowance
+        moved = angle_between(nose[k], nose[k - 1]) + allowance
         ok = [c for c in flips if abs(near(c[1], prev[1]) - prev[1]) <= moved]
         ok = ok or [min(flips, key=lambda c: abs(near(c[1], prev[1]) - prev[1]))]
         if abs(np.sin(p)) > vertical:  # roll and heading undefined: keep the pitch's trend
