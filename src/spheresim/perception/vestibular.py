@@ -46,7 +46,8 @@ Thresholds [1, ch. 3], on the perceived signals:
   ``atan(0.17 / 9.81)`` = 1.0 deg: :func:`direction_threshold_rad`.
 
 Why this model: it is published with every parameter, is linear (so it runs as one state-space
-simulation over a whole trace: exact first-order-hold sections, ``scipy.signal.sosfilt``),
+simulation over a whole trace: the exact first-order-hold discretisation, run as a compiled
+state-space recursion on all three axes),
 and it is the model motion-cueing work (Telban and Cardullo's own optimal and nonlinear
 algorithms; Reid and Nahon's evaluations) is judged by. The values were transcribed from [1]
 and [2] as cited in the cueing literature; the report of NASA CR-2005-213747 itself was not at
@@ -67,6 +68,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 from scipy import signal
 
@@ -175,6 +177,31 @@ def direction_threshold_rad(*, gravity_m_s2: float = 9.80665) -> float:
     return math.atan2(float(SPECIFIC_FORCE_THRESHOLD_M_S2[0]), gravity_m_s2)
 
 
+@nb.njit(cache=True)
+def _state_space_run(A, b, c, d, u, x0):
+    """``y_k = c x_k + d u_k``, ``x_{k+1} = A x_k + b u_k`` for each column of ``u`` (N, 3),
+    from the states ``x0`` (n, 3); returns ``y`` (N, 3)."""
+    n = A.shape[0]
+    out = np.empty_like(u)
+    x = x0.copy()
+    xn = np.empty(n)
+    for k in range(u.shape[0]):
+        for a in range(u.shape[1]):
+            uk = u[k, a]
+            y = d * uk
+            for i in range(n):
+                y += c[i] * x[i, a]
+            out[k, a] = y
+            for i in range(n):
+                v = b[i] * uk
+                for j in range(n):
+                    v += A[i, j] * x[j, a]
+                xn[i] = v
+            for i in range(n):
+                x[i, a] = xn[i]
+    return out
+
+
 def _simulate(sys: signal.StateSpace, t_s: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Response of ``sys`` to each column of ``u`` (N, 3) over ``t_s`` (N,), starting at the
     steady state of the first input (the pilot is adapted to the start of the flight)."""
@@ -191,13 +218,18 @@ def _simulate(sys: signal.StateSpace, t_s: np.ndarray, u: np.ndarray) -> np.ndar
     tt = t - t[0] if even else np.linspace(0.0, t[-1] - t[0], len(t))
     uu = u if even else np.column_stack([np.interp(tt, t - t[0], u[:, k]) for k in range(3)])
     # The input is linear between samples (as lsim takes it): the first-order-hold
-    # discretisation is exact for it, and as second-order sections it runs in C on all three
-    # axes at once (lsim per axis was most of a flight summary's time).
+    # discretisation is exact for it. It runs as a state-space recursion, not as second-order
+    # sections: the canals' double zero at s = 0 maps to z = 1, which a polynomial factorisation
+    # finds only to ~sqrt(eps) (1 +- 2e-7 at 1 kHz), leaving the sections a DC gain of -2e-5
+    # where the model has 0 (a false rotation of 2e-5 of any sustained rate); the recursion
+    # keeps the discretised matrices and their exact steady state.
     h = float(tt[1] - tt[0])
     Ad, Bd, Cd, Dd, _ = signal.cont2discrete((sys.A, sys.B, sys.C, sys.D), h, method="foh")
-    sos = signal.zpk2sos(*signal.ss2zpk(Ad, Bd, Cd, Dd))
-    zi = signal.sosfilt_zi(sos)[:, :, None] * uu[0][None, None, :]  # adapted to the first input
-    out, _ = signal.sosfilt(sos, uu, axis=0, zi=zi)
+    # adapted to the first input: the steady state of each axis's first sample
+    x0 = np.linalg.solve(np.eye(len(Ad)) - Ad, Bd[:, :1] * uu[0][None, :])
+    out = _state_space_run(np.ascontiguousarray(Ad), np.ascontiguousarray(Bd[:, 0]),
+                           np.ascontiguousarray(Cd[0]), float(Dd[0, 0]),
+                           np.ascontiguousarray(uu), x0)
     if not even:
         out = np.column_stack([np.interp(t - t[0], tt, out[:, k]) for k in range(3)])
     return out
