@@ -271,6 +271,48 @@ def test_the_trade_gives_the_onset_where_a_still_cockpit_has_the_force_wrong():
     assert 0.95 * roll[0] < roll[1] <= roll[0] * (1 + 1e-9)
 
 
+def _roll_rate_error(tg, rates):
+    """RMS of the cockpit's roll rate less the aircraft's over the second half, over the
+    aircraft's RMS roll rate (cockpit z = body x)."""
+    n = len(rates) // 2
+    c = np.array([t.omega_I_rad_s[2] for t in tg[n:]])
+    a = np.array([r[0] for r in rates[n:]])
+    return float(np.sqrt(np.mean((c - a) ** 2)) / np.sqrt(np.mean(a ** 2)))
+
+
+def test_the_onsets_angle_gives_small_rotations_whole_where_the_trade_withholds_them():
+    # Turbulence's kind of motion: a 1.5-Hz roll of 1 deg amplitude with the force in the
+    # seat. A still cockpit has the force right and the rotation (9.4 deg/s peaks) wrong, so
+    # the trade's share is ~0.1 (rho ~0.19 s against 1.5 s) and the cockpit barely rolls;
+    # the onset turns ~1 deg, far below onset_angle (3 deg), so with it the roll is given
+    # nearly whole.
+    amp, om = math.radians(1.0), 2.0 * math.pi * 1.5
+    n = 2000
+    rates = [(amp * om * math.cos(om * k * DT), 0.0, 0.0) for k in range(n)]
+    samples = flight(rates, [(0.0, 0.0, -G)] * n)
+    with_angle = run(PerceptualCueing(PerceptualParams()), samples)
+    without = run(PerceptualCueing(PerceptualParams(onset_angle_deg=0.0)), samples)
+    assert PerceptualParams().onset_angle_deg == 3.0 and PerceptualParams().onset_trade_s > 0
+    assert _roll_rate_error(without, rates) > 0.7
+    assert _roll_rate_error(with_angle, rates) < 0.3
+
+
+def test_the_onsets_angle_adds_at_most_pi_over_2_of_it_to_a_large_rotation():
+    # The roll into a 60-deg coordinated turn (the trade's test above): the onset turns one
+    # way, so what the onset's angle gives back is at most the integral of
+    # 1 / (1 + h^2 / a^2) dh = a atan(H / a) < a pi / 2 (a = 3 deg) of extra tilt.
+    phi, w, p = math.radians(60.0), math.radians(10.0), math.radians(30.0)
+    n_in = int(round(phi / p / DT))
+    rates = [(p, 0.0, 0.0)] * n_in + [(0.0, w * math.sin(phi), w * math.cos(phi))] * 1500
+    forces = [(0.0, 0.0, -G / math.cos(min(phi, p * k * DT))) for k in range(n_in)] \
+        + [(0.0, 0.0, -2.0 * G)] * 1500
+    samples = flight(rates, forces)
+    a = 3.0
+    tilts = [_tilt_from_aircraft_force(run(PerceptualCueing(PerceptualParams(
+        onset_angle_deg=x)), samples)) for x in (0.0, a)]
+    assert tilts[0] < tilts[1] <= tilts[0] + a * math.pi / 2
+
+
 def test_a_live_start_begins_where_the_machine_is_and_tilts_in_unfelt():
     # Pressed 36 deg off the seat from the first sample on (7 m/s^2 forward): restarted at the
     # machine's joint angles (the live chain's restarts), the cockpit starts there, upright,

@@ -104,6 +104,9 @@ class PerceptualParams:
         (rad/s) at which the onset is half ``onset_scale``, s; 0: always ``onset_scale``.
     trade_time_constant_s : float
         Memory of those running errors, s.
+    onset_angle_deg : float
+        Angle the onset has turned (its high-pass state) at which the part of it the trade
+        withholds is given at half, deg; 0: off (the trade's share alone).
     gravity_m_s2 : float
         Gravity for the specific force of a sample that has none, m/s².
     """
@@ -114,8 +117,9 @@ class PerceptualParams:
     tilt_rate_limit_deg_s: float = 3.0
     sf_weight_full_g: float = 0.5
     sf_lowpass_cutoff_rad_s: float = 2.0
-    onset_trade_s: float = 1.0
+    onset_trade_s: float = 1.5
     trade_time_constant_s: float = 5.0
+    onset_angle_deg: float = 3.0
     gravity_m_s2: float = 9.80665
 
 
@@ -267,6 +271,7 @@ _RULES: dict[str, dict[str, tuple[str, str]]] = {
         "sf_lowpass_cutoff_rad_s": ("positive", "a positive number (rad/s)"),
         "onset_trade_s": ("nonnegative", "a number >= 0 (s)"),
         "trade_time_constant_s": ("positive", "a positive number (s)"),
+        "onset_angle_deg": ("nonnegative", "a number >= 0 (deg)"),
         "gravity_m_s2": ("positive", "a positive number (m/s^2)"),
     },
     "mpc": {

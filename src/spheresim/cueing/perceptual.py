@@ -25,6 +25,14 @@ the trade (``onset_trade_s``, ``trade_time_constant_s``)
     a degree of tilt is worth more where standing still has the force right (a coordinated
     turn: the force stays in the seat) and less where it has it wrong anyway (a roll, a
     knife-edge): there the rotations are given, here they are held back. 0 turns it off.
+the onset's angle (``onset_angle_deg``)
+    a rotation's tilt cost is the angle it turns, and the onset high-pass's state ``h`` is
+    exactly the angle the whole onset has turned (``dh/dt`` = the onset). What the trade
+    withholds is given back by ``1 / (1 + |h|^2 / onset_angle^2)``: the share becomes
+    ``s + (1 - s) / (1 + |h|^2 / onset_angle^2)``. Small rotations, turbulence's few degrees,
+    are given whole (they cost little force and are most of what a still cockpit gets wrong
+    in rotation there); a roll into a turn is given as the trade says once it has turned a
+    few degrees (the extra angle is at most ``pi/2 onset_angle``). 0 turns it off.
 tilt coordination
     a rotation about ``u_a x u_s`` that turns the felt force ``u_s`` towards the aircraft's
     specific-force direction ``u_a``: ``tilt_gain`` times the angle between them, at most
@@ -120,6 +128,9 @@ PERCEPTUAL = Layout("perceptual", [
               "onset_scale (0: the onset is onset_scale)", lower=0.0),
     Field("trade_time_constant_s", unit="s",
           doc="memory of the running still-cockpit errors", lower=0.0, lower_open=True),
+    Field("onset_angle_rad", unit="rad",
+          doc="onset's angle at which the part the trade withholds is given at half "
+              "(0: off)", lower=0.0),
     Field("rate_limit_rad_s", size=3, unit="rad/s", doc="joint rate limits (inf: none)",
           lower=0.0, lower_open=True, finite=False),
     Field("accel_limit_rad_s2", size=3, unit="rad/s^2",
@@ -144,6 +155,7 @@ _W_FULL = PERCEPTUAL.offset("sf_weight_full_m_s2")
 _LP_C = PERCEPTUAL.offset("sf_lowpass_cutoff_rad_s")
 _RATE, _ACC = PERCEPTUAL.offset("rate_limit_rad_s"), PERCEPTUAL.offset("accel_limit_rad_s2")
 _TRADE, _TRADE_T = PERCEPTUAL.offset("onset_trade_s"), PERCEPTUAL.offset("trade_time_constant_s")
+_ONSET_ANG = PERCEPTUAL.offset("onset_angle_rad")
 _Q, _QD, _HP, _FLP = (STATE.offset(n) for n in ("q", "qd", "hp_x", "f_lp"))
 _WS, _MS = STATE.offset("w_slow"), STATE.offset("m_still")
 #: The perception model's canal time constant (s) and thresholds of the running still-cockpit
@@ -362,9 +374,15 @@ def perceptual_step(par, x, f_I, w_a, dt, R_out, omega_out):
     w = min(1.0, n_a / par[_W_FULL])
     w_par = (w_a @ u_s) * u_s
     w_perp = w_a - w_par
-    onset_k = par[_ONSET]
+    share = 1.0
     if par[_TRADE] > 0.0:
-        onset_k *= _trade(par, x, w_a, f_lp, n_a, w, dt)
+        share = _trade(par, x, w_a, f_lp, n_a, w, dt)
+    if par[_ONSET_ANG] > 0.0:
+        # hp is the angle the whole onset has turned (d hp/dt = the onset): while it is small
+        # the tilt it costs is small too, so what the trade withholds is given back
+        small = 1.0 / (1.0 + (hp @ hp) / par[_ONSET_ANG] ** 2)
+        share += small * (1.0 - share)
+    onset_k = par[_ONSET] * share
     c = par[_ONSET_C]
     e = math.exp(-c * dt)
     omega = np.empty(3)
@@ -438,6 +456,7 @@ class PerceptualCueing:
             sf_lowpass_cutoff_rad_s=params.sf_lowpass_cutoff_rad_s,
             onset_trade_s=params.onset_trade_s,
             trade_time_constant_s=params.trade_time_constant_s,
+            onset_angle_rad=math.radians(params.onset_angle_deg),
             rate_limit_rad_s=inf if limits is None else limits.rate_rad_s,
             accel_limit_rad_s2=inf if limits is None else limits.accel_rad_s2)
         self._x = np.zeros(len(STATE))
