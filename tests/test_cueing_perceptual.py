@@ -313,6 +313,29 @@ def test_the_onsets_angle_adds_at_most_pi_over_2_of_it_to_a_large_rotation():
     assert tilts[0] < tilts[1] <= tilts[0] + a * math.pi / 2
 
 
+def test_the_tilt_along_the_aircrafts_rotation_follows_a_force_that_turns_with_it():
+    # A 60-deg roll at 30 deg/s at 1 g whose force stays earth-vertical (it turns in the seat
+    # as the aircraft rolls), after 10 s of level flight: the trade sees a still cockpit with
+    # the force right and holds the onset back, so the cockpit rolled 14 deg with the tilt
+    # limited to 3 deg/s. Tilting up to 30 deg/s more along the roll the canals feel, the
+    # cockpit rolls more than twice as far and ends nearer the aircraft's force by over 15 deg,
+    # and never turns faster than the aircraft plus the 3-deg/s threshold.
+    p = math.radians(30.0)
+    n0, n1, n2 = 1000, 200, 300
+    rates = [(0.0, 0.0, 0.0)] * n0 + [(p, 0.0, 0.0)] * n1 + [(0.0, 0.0, 0.0)] * n2
+    phis = [p * DT * min(max(k - n0, 0), n1) for k in range(n0 + n1 + n2)]
+    samples = flight(rates, [(0.0, -G * math.sin(f), -G * math.cos(f)) for f in phis])
+    end, rolled = [], []
+    for along in (0.0, 30.0):
+        tg = run(PerceptualCueing(PerceptualParams(tilt_along_rotation_deg_s=along)), samples)
+        end.append(math.degrees(angle(tg[n0 + n1].felt_gravity_I,
+                                      tg[n0 + n1].aircraft_sf_direction_I)))
+        roll_rates = [t.omega_I_rad_s[2] for t in tg[n0:n0 + n1]]  # cockpit z = body x
+        rolled.append(math.degrees(sum(roll_rates) * DT))
+        assert max(roll_rates) <= p + math.radians(3.0) + 1e-9
+    assert rolled[1] > 2.0 * rolled[0] and end[1] < end[0] - 15.0
+
+
 def test_a_live_start_begins_where_the_machine_is_and_tilts_in_unfelt():
     # Pressed 36 deg off the seat from the first sample on (7 m/s^2 forward): restarted at the
     # machine's joint angles (the live chain's restarts), the cockpit starts there, upright,

@@ -107,6 +107,9 @@ class PerceptualParams:
     onset_angle_deg : float
         Angle the onset has turned (its high-pass state) at which the part of it the trade
         withholds is given at half, deg; 0: off (the trade's share alone).
+    tilt_along_rotation_deg_s : float
+        Largest extra tilt-coordination rate, deg/s, along the aircraft's rotation as the canals
+        see it where the cockpit turns less than the aircraft that way; 0: off.
     gravity_m_s2 : float
         Gravity for the specific force of a sample that has none, m/s².
     """
@@ -120,6 +123,7 @@ class PerceptualParams:
     onset_trade_s: float = 1.5
     trade_time_constant_s: float = 5.0
     onset_angle_deg: float = 3.0
+    tilt_along_rotation_deg_s: float = 30.0
     gravity_m_s2: float = 9.80665
 
 
@@ -272,6 +276,7 @@ _RULES: dict[str, dict[str, tuple[str, str]]] = {
         "onset_trade_s": ("nonnegative", "a number >= 0 (s)"),
         "trade_time_constant_s": ("positive", "a positive number (s)"),
         "onset_angle_deg": ("nonnegative", "a number >= 0 (deg)"),
+        "tilt_along_rotation_deg_s": ("nonnegative", "a number >= 0 (deg/s)"),
         "gravity_m_s2": ("positive", "a positive number (m/s^2)"),
     },
     "mpc": {

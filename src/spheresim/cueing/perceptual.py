@@ -38,6 +38,12 @@ tilt coordination
     specific-force direction ``u_a``: ``tilt_gain`` times the angle between them, at most
     ``tilt_rate_limit``. Together with the onset term this is a complementary filter: the felt
     force follows the aircraft's at low frequencies, the aircraft's rotation passes at high ones.
+    The limit is the rotation threshold, so that the tilt is not felt as a rotation; but where
+    the aircraft itself turns about the tilt axis faster than the cockpit, as the canals see it
+    (its rate less its low-pass at the canals' 5.73 s), a faster tilt is no false rotation: it
+    gives part of the rotation the cockpit withholds. There the limit grows by that excess, by
+    at most ``tilt_along_rotation`` (a roll whose force turns in the seat with it, a roll
+    stopping, whose after-effect the canals feel the other way). 0 turns it off.
 weight of the force
     With ``w = min(1, |f_a| / (sf_weight_full_g g))`` the onset and tilt terms are weighted by
     ``w`` and the aircraft's own perpendicular rate by ``1 - w``: near zero g the force's
@@ -131,6 +137,9 @@ PERCEPTUAL = Layout("perceptual", [
     Field("onset_angle_rad", unit="rad",
           doc="onset's angle at which the part the trade withholds is given at half "
               "(0: off)", lower=0.0),
+    Field("tilt_along_rotation_rad_s", unit="rad/s",
+          doc="largest extra tilt rate along the aircraft's rotation as the canals see it, "
+              "beyond the cockpit's (0: off)", lower=0.0),
     Field("rate_limit_rad_s", size=3, unit="rad/s", doc="joint rate limits (inf: none)",
           lower=0.0, lower_open=True, finite=False),
     Field("accel_limit_rad_s2", size=3, unit="rad/s^2",
@@ -156,6 +165,7 @@ _LP_C = PERCEPTUAL.offset("sf_lowpass_cutoff_rad_s")
 _RATE, _ACC = PERCEPTUAL.offset("rate_limit_rad_s"), PERCEPTUAL.offset("accel_limit_rad_s2")
 _TRADE, _TRADE_T = PERCEPTUAL.offset("onset_trade_s"), PERCEPTUAL.offset("trade_time_constant_s")
 _ONSET_ANG = PERCEPTUAL.offset("onset_angle_rad")
+_TILT_ALONG = PERCEPTUAL.offset("tilt_along_rotation_rad_s")
 _Q, _QD, _HP, _FLP = (STATE.offset(n) for n in ("q", "qd", "hp_x", "f_lp"))
 _WS, _MS = STATE.offset("w_slow"), STATE.offset("m_still")
 #: The perception model's canal time constant (s) and thresholds of the running still-cockpit
@@ -316,12 +326,10 @@ def _trade(par, x, w_a, f_lp, n_a, w, dt):
     still cockpit's force-direction error over that of its rotation error, so the cockpit
     gives rotation onsets where standing still gets the force wrong anyway (rolls,
     knife-edge) and keeps the force where standing still has it right (coordinated turns)."""
-    ws = x[_WS:_WS + 3]
+    ws = x[_WS:_WS + 3]  # advanced by the caller
     m = x[_MS:_MS + 2]
-    ec = math.exp(-dt / _CANAL_TAU_S)
     r2 = 0.0
     for i in range(3):
-        ws[i] = ec * ws[i] + (1.0 - ec) * w_a[i]
         r2 += (w_a[i] - ws[i]) ** 2  # the canals' view of the aircraft's rotation
     e_r = max(0.0, math.sqrt(r2) - _ROT_THRESHOLD)
     e_f = 0.0
@@ -374,6 +382,10 @@ def perceptual_step(par, x, f_I, w_a, dt, R_out, omega_out):
     w = min(1.0, n_a / par[_W_FULL])
     w_par = (w_a @ u_s) * u_s
     w_perp = w_a - w_par
+    ws = x[_WS:_WS + 3]
+    ec = math.exp(-dt / _CANAL_TAU_S)
+    for i in range(3):
+        ws[i] = ec * ws[i] + (1.0 - ec) * w_a[i]
     share = 1.0
     if par[_TRADE] > 0.0:
         share = _trade(par, x, w_a, f_lp, n_a, w, dt)
@@ -401,7 +413,14 @@ def perceptual_step(par, x, f_I, w_a, dt, R_out, omega_out):
                 if math.sqrt(axis @ axis) < 0.5:
                     axis = np.cross(u_s, np.array([0.0, 0.0, 1.0]))
                 s = math.sqrt(axis @ axis)
-            rate = min(par[_TILT_K] * ang, par[_TILT_MAX], ang / dt)
+            # Along the aircraft's own rotation (as the canals see it: less its slow part)
+            # where the cockpit turns less than it, a faster tilt is no false rotation: it
+            # makes up part of the rotation the cockpit withholds
+            behind = 0.0
+            for i in range(3):
+                behind += (w_a[i] - ws[i] - omega[i]) * axis[i] / s
+            limit = par[_TILT_MAX] + min(max(0.0, behind), par[_TILT_ALONG])
+            rate = min(par[_TILT_K] * ang, limit, ang / dt)
             for i in range(3):
                 omega[i] += w * rate * axis[i] / s
     S = np.empty((3, 3))
@@ -457,6 +476,7 @@ class PerceptualCueing:
             onset_trade_s=params.onset_trade_s,
             trade_time_constant_s=params.trade_time_constant_s,
             onset_angle_rad=math.radians(params.onset_angle_deg),
+            tilt_along_rotation_rad_s=math.radians(params.tilt_along_rotation_deg_s),
             rate_limit_rad_s=inf if limits is None else limits.rate_rad_s,
             accel_limit_rad_s2=inf if limits is None else limits.accel_rad_s2)
         self._x = np.zeros(len(STATE))
