@@ -236,17 +236,23 @@ def _tilt_from_aircraft_force(tg):
     return max(math.degrees(angle(t.felt_gravity_I, t.aircraft_sf_direction_I)) for t in tg)
 
 
-def test_the_trade_keeps_the_force_where_a_still_cockpit_has_it_right():
-    # A coordinated 60-deg turn entered from level flight at 30 deg/s of roll: the aircraft's
-    # force stays in its seat throughout (a still cockpit feels it right); the roll-in's and
-    # the turn's rotations are what tilting would cost. With the trade the onset share falls
-    # with the still cockpit's small force error, and the felt force stays nearer the seat.
+def _turn_entry():
+    """A coordinated 60-deg turn entered from level flight at 30 deg/s of roll, 15 s at
+    10 deg/s of turn, the aircraft's force in its seat throughout."""
     phi, w, p = math.radians(60.0), math.radians(10.0), math.radians(30.0)
     n_in = int(round(phi / p / DT))
     rates = [(p, 0.0, 0.0)] * n_in + [(0.0, w * math.sin(phi), w * math.cos(phi))] * 1500
     forces = [(0.0, 0.0, -G / math.cos(min(phi, p * k * DT))) for k in range(n_in)] \
         + [(0.0, 0.0, -2.0 * G)] * 1500
-    samples = flight(rates, forces)
+    return flight(rates, forces)
+
+
+def test_the_trade_keeps_the_force_where_a_still_cockpit_has_it_right():
+    # A coordinated 60-deg turn entered from level flight at 30 deg/s of roll: the aircraft's
+    # force stays in its seat throughout (a still cockpit feels it right); the roll-in's and
+    # the turn's rotations are what tilting would cost. With the trade the onset share falls
+    # with the still cockpit's small force error, and the felt force stays nearer the seat.
+    samples = _turn_entry()
     plain = run(PerceptualCueing(PerceptualParams(onset_scale=1.0, onset_trade_s=0.0)), samples)
     traded = run(PerceptualCueing(PerceptualParams(onset_scale=1.0, onset_trade_s=1.0,
                                                    trade_time_constant_s=10.0)), samples)
@@ -301,12 +307,7 @@ def test_the_onsets_angle_adds_at_most_pi_over_2_of_it_to_a_large_rotation():
     # The roll into a 60-deg coordinated turn (the trade's test above): the onset turns one
     # way, so what the onset's angle gives back is at most the integral of
     # 1 / (1 + h^2 / a^2) dh = a atan(H / a) < a pi / 2 (a = 3 deg) of extra tilt.
-    phi, w, p = math.radians(60.0), math.radians(10.0), math.radians(30.0)
-    n_in = int(round(phi / p / DT))
-    rates = [(p, 0.0, 0.0)] * n_in + [(0.0, w * math.sin(phi), w * math.cos(phi))] * 1500
-    forces = [(0.0, 0.0, -G / math.cos(min(phi, p * k * DT))) for k in range(n_in)] \
-        + [(0.0, 0.0, -2.0 * G)] * 1500
-    samples = flight(rates, forces)
+    samples = _turn_entry()
     a = 3.0
     tilts = [_tilt_from_aircraft_force(run(PerceptualCueing(PerceptualParams(
         onset_angle_deg=x)), samples)) for x in (0.0, a)]
