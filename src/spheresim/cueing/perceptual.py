@@ -83,7 +83,10 @@ running errors);
 
 Parameters: ``[perceptual]`` in ``defaults.toml``. Hazard: the rotation about the vertical is
 unbounded by design (the rings turn without end); the rates and accelerations are bounded by the
-machine's limits here and again by the shaper and the supervisor.
+machine's limits here and again by the shaper and the supervisor. The tilt coordination may
+turn the cockpit faster than the rotation threshold only along a rotation the aircraft's pilot
+feels too, by at most ``tilt_along_rotation`` (30 deg/s) more, within the same limits: a
+faster tilt is never a rotation the aircraft does not make.
 """
 
 from __future__ import annotations
