@@ -92,10 +92,11 @@ from scipy import linalg
 from ..blocks import readonly_array, time_step
 from ..model.inverse_kinematics import joint_angles
 from ..model.kinematics import orientation, velocity_jacobians
-from ..perception.running import StillCockpitError, sampled_siso
+from ..perception.running import StillCockpitError
 from ..perception.vestibular import (
     canal_model,
     otolith_model,
+    sampled_siso,
 )
 from .attitude import (
     CueTarget,

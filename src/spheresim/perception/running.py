@@ -8,8 +8,8 @@ aircraft's steep turns, 70 deg in an aileron roll). A cueing that minimises the 
 channels' squared ratios needs those denominators while it flies: :class:`StillCockpitError`
 estimates them from the aircraft's motion alone (the still cockpit's error is the aircraft
 pilot's perception against nothing), sample by sample, with the metric's own models sampled as
-the metric runs them (:func:`sampled_siso`). Used by the model-predictive and LQ-optimal modes
-(:mod:`spheresim.cueing.mpc`, :mod:`spheresim.cueing.optimal`).
+the metric runs them (:func:`~.vestibular.sampled_siso`). Used by the model-predictive and
+LQ-optimal modes (:mod:`spheresim.cueing.mpc`, :mod:`spheresim.cueing.optimal`).
 """
 
 from __future__ import annotations
@@ -19,28 +19,16 @@ import math
 from typing import Any
 
 import numpy as np
-from scipy import signal
 
 from .vestibular import (
     ROTATION_THRESHOLD_RAD_S,
     canal_model,
     direction_threshold_rad,
     otolith_model,
+    sampled_siso,
 )
 
-__all__ = ["StillCockpitError", "sampled_siso"]
-
-
-def sampled_siso(model: Any, h: float):
-    """``(Ad, Bd, Cd, Dd)`` of a SISO model sampled every ``h`` s with a first-order hold (the
-    input linear between samples), as :mod:`spheresim.perception.vestibular` runs it on a
-    trace: the sampled pilot's perception is the metric's. A model without states is a gain."""
-    A = np.atleast_2d(np.asarray(model.A, float))
-    if A.size == 0:
-        return (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)),
-                np.atleast_2d(np.asarray(model.D, float)))
-    Ad, Bd, Cd, Dd, _ = signal.cont2discrete((A, model.B, model.C, model.D), h, method="foh")
-    return Ad, Bd, Cd, np.atleast_2d(Dd)
+__all__ = ["StillCockpitError"]
 
 
 @functools.lru_cache(maxsize=256)

@@ -67,6 +67,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -85,6 +86,7 @@ __all__ = [
     "perceived_force_direction",
     "perceived_rotation",
     "perceived_specific_force",
+    "sampled_siso",
 ]
 
 #: Rotation perception thresholds (rad/s) about the cockpit axes (x pitch, y yaw, z roll) [1].
@@ -177,6 +179,20 @@ def direction_threshold_rad(*, gravity_m_s2: float = 9.80665) -> float:
     return math.atan2(float(SPECIFIC_FORCE_THRESHOLD_M_S2[0]), gravity_m_s2)
 
 
+def sampled_siso(model: Any, h: float):
+    """``(Ad, Bd, Cd, Dd)`` of a SISO model sampled every ``h`` s with a first-order hold (the
+    input linear between samples), as :func:`perceived_rotation` and
+    :func:`perceived_force_direction` run it on a trace (the causal estimates of
+    :mod:`~.running` and the LQ-optimal mode sample it the same way, so their pilot perceives
+    as the metric's). A model without states is a gain."""
+    A = np.atleast_2d(np.asarray(model.A, float))
+    if A.size == 0:
+        return (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)),
+                np.atleast_2d(np.asarray(model.D, float)))
+    Ad, Bd, Cd, Dd, _ = signal.cont2discrete((A, model.B, model.C, model.D), h, method="foh")
+    return Ad, Bd, Cd, np.atleast_2d(Dd)
+
+
 @nb.njit(cache=True)
 def _state_space_run(A, b, c, d, u, x0):
     """``y_k = c x_k + d u_k``, ``x_{k+1} = A x_k + b u_k`` for each column of ``u`` (N, 3),
@@ -223,8 +239,7 @@ def _simulate(sys: signal.StateSpace, t_s: np.ndarray, u: np.ndarray) -> np.ndar
     # finds only to ~sqrt(eps) (1 +- 2e-7 at 1 kHz), leaving the sections a DC gain of -2e-5
     # where the model has 0 (a false rotation of 2e-5 of any sustained rate); the recursion
     # keeps the discretised matrices and their exact steady state.
-    h = float(tt[1] - tt[0])
-    Ad, Bd, Cd, Dd, _ = signal.cont2discrete((sys.A, sys.B, sys.C, sys.D), h, method="foh")
+    Ad, Bd, Cd, Dd = sampled_siso(sys, float(tt[1] - tt[0]))
     # adapted to the first input: the steady state of each axis's first sample
     x0 = np.linalg.solve(np.eye(len(Ad)) - Ad, Bd[:, :1] * uu[0][None, :])
     out = _state_space_run(np.ascontiguousarray(Ad), np.ascontiguousarray(Bd[:, 0]),
