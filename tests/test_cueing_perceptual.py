@@ -222,13 +222,38 @@ def test_tuning_scores_a_flat_spin_as_reproduced():
                   omega_body_rad_s=np.array([s.omega_body_rad_s for s in spin]),
                   specific_force_body_m_s2=np.array([s.specific_force_body_m_s2 for s in spin]))
     m = load_machine("as-built")
-    q = cue_target_quality(trace, m, PerceptualCueing())  # unlimited: the rate steps at once
+    # Unlimited, the rate steps at once; scored on time (one sample late, the step's sample
+    # would be an error of 60 deg/s, which the canal model's lead makes a large one).
+    q = cue_target_quality(trace, m, PerceptualCueing(), delay_samples=0)
     assert q.angular_velocity_still_deg_s > 10.0
     assert q.angular_velocity_ratio < 0.05 and q.sf_direction_error_deg == pytest.approx(0, abs=0.5)
     q = cue_target_quality(trace, m, PerceptualCueing(limits=AxisLimits.for_flight(m)))
     rows = tune("perceptual", {"onset_scale": [PerceptualParams().onset_scale]},
                 {"spin": trace}, m)
     assert rows[0]["ratios"]["spin"][2] == pytest.approx(q.mean_ratio, rel=1e-9)
+
+
+def test_the_tunings_score_is_the_pipelines_one_sample_late():
+    """The tuning scores the cue targets one sample late, as the rings fly them (the shaper
+    lands on a sample's target at the next). On the library's turbulence, where that delay
+    costs most (its rate has content up to 50 Hz), the score equals the whole pipeline's
+    (``fly``: shaper, controller, rings and motors) to 0.04 in each channel, while the cue
+    targets scored on time have the rotation more than 0.3 better than the rings can."""
+    from spheresim.bench.cue_tuning import cue_target_quality
+    from spheresim.pipeline.fly import fly
+    from spheresim.sources import collect, open_source
+
+    trace = collect(open_source("jsbsim:level-turbulence"))
+    m = load_machine("as-built")
+    block = functools.partial(PerceptualCueing, limits=AxisLimits.for_flight(m))
+    late = cue_target_quality(trace, m, block())
+    on_time = cue_target_quality(trace, m, block(), delay_samples=0)
+    rings = fly(trace, m).summary()["cue_quality"]
+    assert late.angular_velocity_ratio == pytest.approx(rings["angular_velocity_ratio"], abs=0.04)
+    assert late.sf_direction_ratio == pytest.approx(rings["sf_direction_ratio"], abs=0.04)
+    assert on_time.angular_velocity_ratio < rings["angular_velocity_ratio"] - 0.3
+    with pytest.raises(InputError, match="delay_samples"):
+        cue_target_quality(trace, m, block(), delay_samples=-1)
 
 
 def _tilt_from_aircraft_force(tg):

@@ -408,7 +408,9 @@ def main(argv: list[str] | None = None) -> int:
             w = np.asarray(tr.omega_body_rad_s) @ _P.T
             f = np.asarray(tr.specific_force_body_m_s2) @ _P.T
             results[name] = frontier(t, w, f, gravity_m_s2=machine.gravity, verify=True)
-            q = cue_target_quality(tr, machine, make_cueing("perceptual", limits=limits))
+            # On time, as the bound's own motions are scored (no rings, so no ring delay).
+            q = cue_target_quality(tr, machine, make_cueing("perceptual", limits=limits),
+                                   delay_samples=0)
             measured[name] = (q.angular_velocity_ratio, q.sf_direction_ratio)
             bar.advance(task)
     tab = Table(title="Best any cueing can do (linearised cockpit, no machine limits)")

@@ -3,8 +3,10 @@
 ``python benchmarks/cue_tuning.py --grid '{"onset_scale": [0.3, 1.0], ...}' [--mode perceptual]``
 runs the cueing block over every flight of the cue-quality benchmark
 (:mod:`spheresim.bench.cue_quality`: the library maneuvers and the other aircraft's 60 Hz CSV
-flights) for every point of the grid, takes the cue target as the cockpit's motion (the rings
-follow it to 0.05-0.6 deg, docs/fly.md) and scores it with the cue-quality metric
+flights) for every point of the grid, takes the cue target one sample late as the cockpit's
+motion (the rings follow it to 0.05-0.6 deg, one sample behind: ``--delay-samples``, default 1;
+so scored, the 11 flights' ratios are the pipeline's to 0.01 with the defaults, docs/fly.md)
+and scores it with the cue-quality metric
 (:mod:`spheresim.perception.metrics`). It prints, best first, each point's mean ratio over the
 flights, its worst flight's and the goals met, and writes them to ``DIR/cue_tuning.json``.
 This is how the ``[perceptual]`` defaults were chosen (``defaults.toml`` says on which grid);
@@ -22,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InputError
 from .cue_quality import GOAL_CHANNEL, GOAL_MEAN
 
 __all__ = ["cue_target_quality", "flights", "main", "tune"]
@@ -41,9 +44,16 @@ def flights(out: Path, *, flights_dir: Path) -> dict[str, Any]:
     return traces
 
 
-def cue_target_quality(trace: Any, machine: Any, block: Any):
+def cue_target_quality(trace: Any, machine: Any, block: Any, *, delay_samples: int = 1):
     """The cue-quality metric of ``block``'s cue targets over ``trace`` (a ``CueQuality``):
-    the cockpit taken to be where the cueing asks, at the angular velocity it asks."""
+    the cockpit taken to be where the cueing asks, at the angular velocity it asks,
+    ``delay_samples`` samples later (at the first sample's target before that).
+
+    The default, one sample, is the pipeline's own delay: the shaper lands on a sample's target
+    at the next sample (``spheresim.pipeline.front``), so the rings are one sample behind the
+    cue target. On turbulence that delay alone costs the rotation channel 0.18 -> 0.56 (the
+    pipeline: 0.57); the other flights change by at most 0.01 (docs/fly.md). 0: the cue target
+    itself."""
     from ..perception.metrics import cockpit_specific_force_I, cue_quality
 
     t = np.asarray(trace.t_s, dtype=float)
@@ -52,6 +62,13 @@ def cue_target_quality(trace: Any, machine: Any, block: Any):
     for i, s in enumerate(trace):
         tg = block.reset(s) if i == 0 else block.step(s, float(t[i] - t[i - 1]))
         R[i], w[i] = tg.R_BI, tg.omega_I_rad_s
+    if not (isinstance(delay_samples, int) and 0 <= delay_samples < max(1, len(t))):
+        raise InputError(f"delay_samples = {delay_samples!r}; expected an integer from 0 to "
+                         f"{max(0, len(t) - 1)} (samples)")
+    if delay_samples:
+        d = delay_samples
+        R = np.concatenate([np.repeat(R[:1], d, 0), R[:-d]])
+        w = np.concatenate([np.repeat(w[:1], d, 0), w[:-d]])
     f_c = cockpit_specific_force_I(t, R, w, head_offset_m=np.array(machine.head_offset, float),
                                    gravity_m_s2=machine.gravity)
     f_a = trace.specific_force_body_m_s2
@@ -61,10 +78,11 @@ def cue_target_quality(trace: Any, machine: Any, block: Any):
 
 
 def tune(mode: str, grid: dict[str, list[float]], traces: dict[str, Any], machine: Any,
-         *, progress: Any = None) -> list[dict[str, Any]]:
-    """Score every point of ``grid`` (keys of the mode's parameter table, lists of values);
-    returns one dict per point: ``params``, ``mean_ratio`` (over the flights), ``worst_flight``
-    (its largest mean ratio), ``goals_met`` and per-flight ``ratios`` (rotation, force)."""
+         *, progress: Any = None, delay_samples: int = 1) -> list[dict[str, Any]]:
+    """Score every point of ``grid`` (keys of the mode's parameter table, lists of values) by
+    :func:`cue_target_quality` (``delay_samples`` late); returns one dict per point:
+    ``params``, ``mean_ratio`` (over the flights), ``worst_flight`` (its largest mean ratio),
+    ``goals_met`` and per-flight ``ratios`` (rotation, force)."""
     from ..control.shaping import AxisLimits
     from ..cueing import load_cueing_params, make_cueing
 
@@ -78,7 +96,8 @@ def tune(mode: str, grid: dict[str, list[float]], traces: dict[str, Any], machin
         params = replace(base, **{table: replace(getattr(base, table), **point)})
         per = {}
         for name, trace in traces.items():
-            q = cue_target_quality(trace, machine, make_cueing(mode, params, limits=limits))
+            q = cue_target_quality(trace, machine, make_cueing(mode, params, limits=limits),
+                                   delay_samples=delay_samples)
             per[name] = (q.angular_velocity_ratio, q.sf_direction_ratio, q.mean_ratio)
             if progress is not None:
                 progress()
@@ -109,7 +128,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--machine", default="as-built")
     ap.add_argument("--flights", default=str(here.parents[3] / "benchmarks" / "cue_flights"))
     ap.add_argument("--out", default="cue_tuning_out")
+    ap.add_argument("--delay-samples", type=int, default=1,
+                    help="score the cue targets this many samples late (1: as the rings fly "
+                         "them; 0: the cue targets themselves)")
     args = ap.parse_args(argv)
+    if args.delay_samples < 0:
+        ap.error(f"--delay-samples: {args.delay_samples} is negative; expected 0 or more "
+                 "samples")
     try:
         grid = json.loads(args.grid)
         ok = isinstance(grid, dict) and all(isinstance(v, list) and v for v in grid.values())
@@ -128,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         with Progress() as bar:
             task = bar.add_task("cue tuning", total=n)
             rows = tune(args.mode, grid, traces, machine,
-                        progress=lambda: bar.advance(task))
+                        progress=lambda: bar.advance(task), delay_samples=args.delay_samples)
     except TypeError as e:  # an unknown key of the mode's table
         ap.error(f"--grid: {e}")
     tab = Table(title=f"{args.mode}: mean ratio over {len(traces)} flights (best first)")
