@@ -87,7 +87,11 @@ The default aircraft has a fly-by-wire system: the stick commands a roll rate (f
 only bias it slightly, so banked turns skid by 1-1.5 deg and the fuselage side force carries part
 of the weight (a 60 deg level turn pulls ~1.7 g, not 2 g). Its flaperons take part of every
 aileron input symmetrically, so the load factor dips by up to ~1.5 g for a moment when a roll
-starts. These are properties of the JSBSim model, visible in the traces.
+starts. These are properties of the JSBSim model, visible in the traces. The last is a defect
+of ``f16.xml`` (jsbsim 1.3.3): ``fcs/flaperon-summer`` adds the two flaperons, in which the
+flaps cancel and the aileron adds, and that sum drives the flaps' lift and drag, so a roll to
+the right takes lift off and one to the left adds it. It is not corrected here; docs/fly.md
+("A defect in JSBSim's F-16") measures what correcting it would change.
 """
 
 from __future__ import annotations
