@@ -52,19 +52,19 @@ def cue_target_quality(trace: Any, machine: Any, block: Any, *, delay_samples: i
     The default, one sample, is the pipeline's own delay: the shaper lands on a sample's target
     at the next sample (``spheresim.pipeline.front``), so the rings are one sample behind the
     cue target. On turbulence that delay alone costs the rotation channel 0.18 -> 0.56 (the
-    pipeline: 0.57); the other flights change by at most 0.01 (docs/fly.md). 0: the cue target
-    itself."""
+    pipeline: 0.57), on the other flights at most 0.04; so scored, the 11 flights' ratios are
+    the pipeline's to 0.01 (docs/fly.md). 0: the cue target itself."""
     from ..perception.metrics import cockpit_specific_force_I, cue_quality
 
     t = np.asarray(trace.t_s, dtype=float)
+    if not (isinstance(delay_samples, int) and 0 <= delay_samples < max(1, len(t))):
+        raise InputError(f"delay_samples = {delay_samples!r}; expected an integer from 0 to "
+                         f"{max(0, len(t) - 1)} (samples)")
     R = np.empty((len(t), 3, 3))
     w = np.empty((len(t), 3))
     for i, s in enumerate(trace):
         tg = block.reset(s) if i == 0 else block.step(s, float(t[i] - t[i - 1]))
         R[i], w[i] = tg.R_BI, tg.omega_I_rad_s
-    if not (isinstance(delay_samples, int) and 0 <= delay_samples < max(1, len(t))):
-        raise InputError(f"delay_samples = {delay_samples!r}; expected an integer from 0 to "
-                         f"{max(0, len(t) - 1)} (samples)")
     if delay_samples:
         d = delay_samples
         R = np.concatenate([np.repeat(R[:1], d, 0), R[:-d]])
