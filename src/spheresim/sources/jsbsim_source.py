@@ -85,13 +85,11 @@ The default aircraft has a fly-by-wire system: the stick commands a roll rate (f
 150-180 deg/s) and, in pitch, a g / pitch-rate mix (at full aft stick the pitch rate stays near
 15 deg/s, which is what makes a loop last ~22 s). Its yaw damper has no washout and the pedals
 only bias it slightly, so banked turns skid by 1-1.5 deg and the fuselage side force carries part
-of the weight (a 60 deg level turn pulls ~1.7 g, not 2 g). Its flaperons take part of every
-aileron input symmetrically, so the load factor dips by up to ~1.5 g for a moment when a roll
-starts. These are properties of the JSBSim model, visible in the traces. The last is a defect
-of ``f16.xml`` (jsbsim 1.3.3): ``fcs/flaperon-summer`` adds the two flaperons, in which the
-flaps cancel and the aileron adds, and that sum drives the flaps' lift and drag, so a roll to
-the right takes lift off and one to the left adds it. It is not corrected here; docs/fly.md
-("A defect in JSBSim's F-16") measures what correcting it would change.
+of the weight (a 60 deg level turn pulls ~1.7 g, not 2 g). As shipped, its flaperon mixer
+adds the aileron into the flaps' lift and drag, so the load factor dips by up to ~2 g for a
+moment when a roll to the right starts (and rises in one to the left); the source corrects that
+by default in a private copy of the model (:mod:`spheresim.sources.jsbsim_models`;
+``as_shipped=True`` flies the file as it is).
 """
 
 from __future__ import annotations
@@ -112,6 +110,7 @@ import numpy as np
 from spheresim.errors import InputError, SourceError
 from spheresim.rotations import exp_so3, log_so3
 from spheresim.sources.base import FlightSample, R_to_euler321, euler321_to_R
+from spheresim.sources.jsbsim_models import corrected_aircraft_dir
 
 __all__ = ["JSBSimSource", "list_aircraft", "list_maneuvers", "maneuver_description"]
 
@@ -715,6 +714,10 @@ class JSBSimSource:
         Flight time, s; default the maneuver's ``duration_s``.
     seed : int, optional
         JSBSim random seed (turbulence), default 0. The same seed gives the same flight.
+    as_shipped : bool, optional
+        Fly the aircraft's model file exactly as JSBSim ships it. By default the known defects
+        of :mod:`spheresim.sources.jsbsim_models` are corrected in a private copy (today: the
+        F-16's flaperon mixer); ``model_corrections`` names those applied.
 
     Raises
     ------
@@ -742,6 +745,7 @@ class JSBSimSource:
         output_rate_hz: float = 100.0,
         duration_s: float | None = None,
         seed: int = 0,
+        as_shipped: bool = False,
     ) -> None:
         self.maneuver = _load_maneuver(maneuver)
         ac = self.maneuver.aircraft if aircraft is None else aircraft
@@ -787,6 +791,13 @@ class JSBSimSource:
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
             raise InputError(f"seed: expected an integer, got {seed!r}")
         self.seed = int(seed)
+        if not isinstance(as_shipped, bool):
+            raise InputError(f"as_shipped: expected True or False, got {as_shipped!r}")
+        self.as_shipped = as_shipped
+        #: names of the corrections made to the shipped model (empty when flown as shipped)
+        self.model_corrections: tuple[str, ...] = (
+            () if as_shipped else corrected_aircraft_dir(_root_dir(), ac)[1]
+        )
         self.name = f"jsbsim:{self.maneuver.name}"
 
     @property
@@ -798,7 +809,9 @@ class JSBSimSource:
         return (
             f"JSBSimSource({self.maneuver.name!r}, aircraft={self.aircraft!r}, "
             f"rate_hz={self.rate_hz:g}, output_rate_hz={self.output_rate_hz:g}, "
-            f"duration_s={self.duration_s:g}, seed={self.seed})"
+            f"duration_s={self.duration_s:g}, seed={self.seed}"
+            + (", as_shipped=True" if self.as_shipped else "")
+            + ")"
         )
 
     # -- running JSBSim ---------------------------------------------------------------------------
@@ -809,6 +822,10 @@ class JSBSimSource:
         with _quiet():
             fdm = jsbsim.FGFDMExec(_root_dir())
             fdm.set_debug_level(0)
+            if not self.as_shipped:
+                corrected, _ = corrected_aircraft_dir(_root_dir(), self.aircraft)
+                if corrected is not None:
+                    fdm.set_aircraft_path(str(corrected))
             if not fdm.load_model(self.aircraft):
                 raise SourceError(f"JSBSim could not load aircraft {self.aircraft!r}")
             fdm.set_dt(1.0 / self.rate_hz)
