@@ -79,7 +79,7 @@ def test_a_changed_file_is_flown_as_it_is():
 def test_the_aileron_rolls_without_changing_the_lift(as_shipped):
     """A symmetric aircraft's aileron: no flap deflection, the load factor stays near 1 g in the
     first half-second of the roll, and the roll rate is the mirror image either way."""
-    # full stick at 250 m/s (about 380 kt calibrated at the maneuver's 4500 m)
+    # full stick at 250 m/s (about 400 kt calibrated at the maneuver's 4500 m)
     nz_r, p_r, mix_r = _aileron_step(+1.0, as_shipped=as_shipped)
     nz_l, p_l, mix_l = _aileron_step(-1.0, as_shipped=as_shipped)
     flap_ok = np.all(np.abs(mix_r) < 1e-9) and np.all(np.abs(mix_l) < 1e-9)
@@ -95,7 +95,7 @@ def test_the_aileron_rolls_without_changing_the_lift(as_shipped):
 
 @pytest.mark.parametrize("as_shipped", [False, True])
 def test_the_flaps_deploy_to_their_scheduled_angle_below_250_kt(as_shipped):
-    # 110 m/s: below 250 kt calibrated at the maneuver's altitude; the flaps travel for 3 s
+    # 110 m/s: about 170 kt calibrated at the maneuver's 4500 m; the flaps travel for 3 s
     _, _, mix = _aileron_step(0.0, as_shipped=as_shipped, speed_m_s=110.0, seconds=4.0)
     if as_shipped:
         assert abs(mix[-1]) < 1e-6  # the shipped sum cancels the flaps
