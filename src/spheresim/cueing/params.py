@@ -177,7 +177,7 @@ class MpcParams:
     sf_lowpass_cutoff_rad_s: float = 2.0
     rate_prediction_time_constant_s: float = 1e6
     gravity_m_s2: float = 9.80665
-    solver_max_iter: int = 100
+    solver_max_iter: int = 60
 
 
 @dataclass(frozen=True)
