@@ -81,15 +81,15 @@ The pilot limits its commands like a human would: the load factor it asks for ch
 
 JSBSim's F-16
 -------------
-The default aircraft has a fly-by-wire system: the stick commands a roll rate (full stick about
-150-180 deg/s) and, in pitch, a g / pitch-rate mix (at full aft stick the pitch rate stays near
-15 deg/s, which is what makes a loop last ~22 s). Its yaw damper has no washout and the pedals
-only bias it slightly, so banked turns skid by 1-1.5 deg and the fuselage side force carries part
-of the weight (a 60 deg level turn pulls ~1.7 g, not 2 g). As shipped, its flaperon mixer
-adds the aileron into the flaps' lift and drag, so the load factor dips by up to ~2 g for a
-moment when a roll to the right starts (and rises in one to the left); the source corrects that
-by default in a private copy of the model (:mod:`spheresim.sources.jsbsim_models`;
-``as_shipped=True`` flies the file as it is).
+The default aircraft has a fly-by-wire system: the stick commands a roll rate (full stick
+180 deg/s; 130-155 deg/s reached at the library's speeds) and, in pitch, a g / pitch-rate mix
+(at full aft stick the pitch rate stays near 15 deg/s, which is what makes a loop last ~22 s).
+Its yaw damper has no washout and the pedals only bias it slightly, so banked turns skid by
+1-1.5 deg and the fuselage side force carries part of the weight (a 60 deg level turn pulls
+~1.7 g, not 2 g). As shipped, its flaperon mixer adds the aileron into the flaps' lift and drag,
+so the load factor dips by up to ~2 g for a moment when a roll to the right starts (and rises
+in one to the left); the source corrects that by default in a private copy of the model
+(:mod:`spheresim.sources.jsbsim_models`; ``as_shipped=True`` flies the file as it is).
 """
 
 from __future__ import annotations
