@@ -113,3 +113,19 @@ def test_the_corrected_coordinated_turn_has_no_dip_at_the_roll_in():
             assert nz.min() < 0.0
         else:
             assert nz.min() > 0.5
+
+
+def test_an_unwritable_temporary_directory_is_a_clear_error(monkeypatch):
+    import spheresim.sources.jsbsim_models as models
+    from spheresim.errors import SourceError
+
+    def refuse(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(models, "_tmp_root", None)
+    monkeypatch.setattr(models, "_made", {})
+    monkeypatch.setattr(models.tempfile, "mkdtemp", refuse)
+    with pytest.raises(SourceError, match=r"corrected copy of JSBSim's 'f16'.*as_shipped=True"):
+        JSBSimSource("loop")
+    # flown as shipped, nothing is written
+    assert JSBSimSource("loop", as_shipped=True).model_corrections == ()

@@ -33,8 +33,11 @@ import os
 import re
 import shutil
 import tempfile
+import threading
 from dataclasses import dataclass
 from pathlib import Path
+
+from spheresim.errors import SourceError
 
 __all__ = ["Correction", "CORRECTIONS", "corrected_aircraft_dir", "corrected_model_text"]
 
@@ -80,6 +83,8 @@ _F16_LEFT_FLAPERON = re.compile(
 _made: dict[tuple[str, str], Path] = {}
 _tmp_root: Path | None = None
 _tmp_owner: int | None = None
+# a source made in one thread may start JSBSim in another (the live loop's front end)
+_lock = threading.Lock()
 
 
 def corrected_model_text(aircraft: str, text: str) -> tuple[str, tuple[str, ...]]:
@@ -148,13 +153,22 @@ def corrected_aircraft_dir(
     if not names:
         return None, ()
     key = (aircraft, hashlib.sha256(fixed.encode()).hexdigest())
-    root = _private_root()
-    have = _made.get(key)
-    if have is not None and (have / aircraft / f"{aircraft}.xml").is_file():
-        return have, names
-    dest = root / key[1][:16]
-    shutil.rmtree(dest, ignore_errors=True)
-    shutil.copytree(src, dest / aircraft)
-    (dest / aircraft / f"{aircraft}.xml").write_text(fixed, encoding="utf-8")
-    _made[key] = dest
+    with _lock:
+        try:
+            root = _private_root()
+            have = _made.get(key)
+            if have is not None and (have / aircraft / f"{aircraft}.xml").is_file():
+                return have, names
+            dest = root / key[1][:16]
+            shutil.rmtree(dest, ignore_errors=True)
+            shutil.copytree(src, dest / aircraft)
+            (dest / aircraft / f"{aircraft}.xml").write_text(fixed, encoding="utf-8")
+        except OSError as exc:
+            # flying the defect silently would be wrong: say what failed and how to go on
+            raise SourceError(
+                f"could not write the corrected copy of JSBSim's {aircraft!r} to a temporary "
+                f"directory ({exc}); free the temporary directory (TMPDIR) or fly the model "
+                "as shipped (JSBSimSource(..., as_shipped=True))"
+            ) from exc
+        _made[key] = dest
     return dest, names
