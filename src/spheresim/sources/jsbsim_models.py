@@ -82,7 +82,6 @@ _F16_LEFT_FLAPERON = re.compile(
 
 _made: dict[tuple[str, str], Path] = {}
 _tmp_root: Path | None = None
-_tmp_owner: int | None = None
 # a source made in one thread may start JSBSim in another (the live loop's front end)
 _lock = threading.Lock()
 
@@ -109,16 +108,15 @@ def corrected_model_text(aircraft: str, text: str) -> tuple[str, tuple[str, ...]
 
 def _private_root() -> Path:
     """A directory only this user can write, removed when the process that made it exits."""
-    global _tmp_root, _tmp_owner
+    global _tmp_root
     if _tmp_root is None or not _tmp_root.is_dir():
         _tmp_root = Path(tempfile.mkdtemp(prefix="spheresim-jsbsim-"))
-        _tmp_owner = os.getpid()
         _made.clear()
-        root = _tmp_root
+        root, owner = _tmp_root, os.getpid()
 
         def _remove() -> None:
             # only the process that made it removes it (a forked worker inherits the handler)
-            if os.getpid() == _tmp_owner:
+            if os.getpid() == owner:
                 shutil.rmtree(root, ignore_errors=True)
 
         atexit.register(_remove)
@@ -148,7 +146,10 @@ def corrected_aircraft_dir(
     model = src / f"{aircraft}.xml"
     if not any(c.aircraft == aircraft for c in CORRECTIONS) or not model.is_file():
         return None, ()
-    text = model.read_text(encoding="utf-8")
+    try:
+        text = model.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        return None, ()  # not the text the corrections were made for
     fixed, names = corrected_model_text(aircraft, text)
     if not names:
         return None, ()
