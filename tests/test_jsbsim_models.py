@@ -3,7 +3,9 @@
 The references are properties of a symmetric aircraft, not numbers of the code: an aileron
 input rolls it the same either way and does not change its lift to first order; and the
 flaps' angle the model file itself schedules (``fcs/tef-pos-rad``: 0.349 rad below 250 kt).
-Each check is also run on the model as shipped, where it must fail, so that it can fail.
+Each of these flight checks is also run on the model as shipped, where it must fail, so that
+it can fail. The other tests check which text is corrected (the shipped file's two lines, and
+nothing in a file that differs) and the error when the copy cannot be written.
 """
 
 from __future__ import annotations
