@@ -520,10 +520,13 @@ def test_run_parser_offers_every_controller_and_cueing_mode():
     assert "perceptual" in LIVE_CUEING_MODES and "optimal" in OFFLINE_ONLY
 
 
-def test_an_offline_only_cueing_is_refused_by_the_real_time_loop_with_its_reason(machine):
+@pytest.mark.parametrize("mode, reason", [("optimal", "stall a live flight"),
+                                          ("mpc-preview", "needs the flight's future")])
+def test_an_offline_only_cueing_is_refused_by_the_real_time_loop_with_its_reason(machine, mode,
+                                                                                reason):
     from spheresim.errors import InputError
 
-    with pytest.raises(InputError, match=r"cueing 'optimal' is offline only .*stall a live "
-                                         r"flight.*expected one of perceptual"):
+    with pytest.raises(InputError, match=rf"cueing '{mode}' is offline only .*{reason}.*"
+                                         r"expected one of perceptual"):
         RealTimeLoop(PacedTraceSource(trace()), machine, clock=FakeClock(1e-3),
-                     cueing="optimal", keyboard=False)
+                     cueing=mode, keyboard=False)

@@ -74,9 +74,10 @@ def cueing_step_times(trace, machine, mode: str) -> tuple[np.ndarray, np.ndarray
     import time
 
     from ..control.shaping import AxisLimits
-    from ..cueing import make_cueing
+    from ..cueing import give_flight, make_cueing
 
     cue = make_cueing(mode, limits=AxisLimits.for_flight(machine))
+    give_flight(cue, trace)
     t = np.asarray(trace.t_s)
     cue.reset(trace.sample(0))
     wall = np.empty(len(t) - 1)

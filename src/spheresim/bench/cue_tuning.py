@@ -54,6 +54,7 @@ def cue_target_quality(trace: Any, machine: Any, block: Any, *, delay_samples: i
     cue target. On turbulence that delay alone costs the rotation channel 0.18 -> 0.56 (the
     pipeline: 0.57), on the other flights at most 0.04; so scored, the 11 flights' ratios are
     the pipeline's to 0.01 (docs/fly.md). 0: the cue target itself."""
+    from ..cueing import give_flight
     from ..perception.metrics import cockpit_specific_force_I, cue_quality
 
     t = np.asarray(trace.t_s, dtype=float)
@@ -62,6 +63,7 @@ def cue_target_quality(trace: Any, machine: Any, block: Any, *, delay_samples: i
                          f"{max(0, len(t) - 1)} (samples)")
     R = np.empty((len(t), 3, 3))
     w = np.empty((len(t), 3))
+    give_flight(block, trace)
     for i, s in enumerate(trace):
         tg = block.reset(s) if i == 0 else block.step(s, float(t[i] - t[i - 1]))
         R[i], w[i] = tg.R_BI, tg.omega_I_rad_s
@@ -84,10 +86,10 @@ def tune(mode: str, grid: dict[str, list[float]], traces: dict[str, Any], machin
     ``params``, ``mean_ratio`` (over the flights), ``worst_flight`` (its largest mean ratio),
     ``goals_met`` and per-flight ``ratios`` (rotation, force)."""
     from ..control.shaping import AxisLimits
-    from ..cueing import load_cueing_params, make_cueing
+    from ..cueing import PARAMS_SECTION, load_cueing_params, make_cueing
 
     base = load_cueing_params()
-    table = mode.replace("-", "_")
+    table = PARAMS_SECTION[mode]
     limits = AxisLimits.for_flight(machine)
     keys = list(grid)
     rows = []

@@ -1,6 +1,6 @@
 """Motion cueing: from the aircraft's motion to a target orientation of the cockpit.
 
-Five modes, each a small stateful block with ``reset(sample)`` and ``step(sample, dt) ->
+Six modes, each a small stateful block with ``reset(sample)`` and ``step(sample, dt) ->
 CueTarget`` (the same in batch, in a paced real-time loop and in tests):
 
 - :class:`PerceptualCueing` (``--cueing perceptual``, the default for flight training): the
@@ -12,6 +12,9 @@ CueTarget`` (the same in batch, in a paced real-time loop and in tests):
 - :class:`MpcCueing` (``--cueing mpc``): model-predictive, a QP (OSQP) per sample minimises
   the perceived-motion error over a horizon within the machine's limits
   (:mod:`spheresim.cueing.mpc`).
+- ``--cueing mpc-preview`` (:class:`MpcCueing` with ``preview=True``): the same with the
+  flight known in advance (a recording, a scripted maneuver): its horizon sees the aircraft's
+  motion to come. Offline only; the block is given the flight first (:func:`give_flight`).
 - :class:`OptimalCueing` (``--cueing optimal``): LQ-optimal, a linear time-invariant filter
   from the aircraft's motion to the cockpit's, designed once by a Riccati equation with the
   vestibular model in the loop (:mod:`spheresim.cueing.optimal`).
@@ -72,7 +75,7 @@ def __getattr__(name: str) -> Any:
 
 #: The cueing modes (``--cueing``); the first is the default.
 CUEING_MODES: tuple[str, ...] = ("perceptual", "attitude", "specific-force", "mpc",
-                                   "optimal")
+                                   "mpc-preview", "optimal")
 #: The default cueing mode (flight training).
 DEFAULT_CUEING: str = CUEING_MODES[0]
 #: Why a mode cannot fly in the real-time loop (``spheresim run``): offline only (fly, the
@@ -82,7 +85,12 @@ DEFAULT_CUEING: str = CUEING_MODES[0]
 OFFLINE_ONLY: dict[str, str] = {
     "optimal": "it designs its gains at the first sample of each new sample period (~0.5 s "
                "each), which would stall a live flight",
+    "mpc-preview": "it needs the flight's future, which a live source does not send",
 }
+#: The section of the cueing parameters (``defaults.toml``) each mode reads.
+PARAMS_SECTION: dict[str, str] = {"perceptual": "perceptual", "attitude": "attitude",
+                                  "specific-force": "specific_force", "mpc": "mpc",
+                                  "mpc-preview": "mpc", "optimal": "optimal"}
 #: The modes the real-time loop flies (``spheresim run --cueing``).
 LIVE_CUEING_MODES: tuple[str, ...] = tuple(m for m in CUEING_MODES if m not in OFFLINE_ONLY)
 
@@ -112,15 +120,26 @@ def make_cueing(mode: str, params_path=None, *, limits=None):
         return SpecificForceCueing(params)
     if mode == "mpc":
         return MpcCueing(params, limits=limits)
+    if mode == "mpc-preview":
+        return MpcCueing(params, limits=limits, preview=True)
     if mode == "optimal":
         return OptimalCueing(params, limits=limits)
     raise InputError(f"cueing {mode!r} is unknown; expected one of {', '.join(CUEING_MODES)}")
+
+
+def give_flight(block: Any, trace: Any) -> None:
+    """Give a cueing block the whole flight (a ``FlightTrace``) before its first sample, if it
+    uses one (``needs_flight``: ``mpc-preview``); the causal modes ignore it. Every offline
+    path that steps a block over a known trace calls this first."""
+    if getattr(block, "needs_flight", False):
+        block.know_flight(trace)
 
 
 __all__ = [
     "CUEING_MODES",
     "LIVE_CUEING_MODES",
     "OFFLINE_ONLY",
+    "PARAMS_SECTION",
     "DEFAULT_CUEING",
     "AttitudeCueing",
     "AttitudeParams",
@@ -138,5 +157,6 @@ __all__ = [
     "aircraft_specific_force_direction_I",
     "felt_gravity_direction_I",
     "load_cueing_params",
+    "give_flight",
     "make_cueing",
 ]

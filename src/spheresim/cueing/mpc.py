@@ -1,7 +1,7 @@
 """Model-predictive motion cueing: each sample, a QP chooses the rings' accelerations over a
 horizon that minimise what the pilot would perceive wrongly, within the machine's limits.
 
-Prediction (causal)
+Prediction (causal, ``mpc``)
     The aircraft's body rates ``omega_a`` and (low-passed, order 1) specific force ``f_a`` are
     held at the current sample's over the horizon, in body (= cockpit) axes: a steady manoeuvre
     (a turn, a loop's pull, a roll) continues as it is. (The rates can instead decay with
@@ -14,6 +14,18 @@ Prediction (causal)
     now). The decision variables are the joint accelerations ``a_k`` (rad/s², held over each
     step, ``3 N`` of them); the joint rates and angles follow exactly from the block's own state
     ``(q, qd)``.
+
+Prediction with the flight known (``mpc-preview``, offline only)
+    Given the whole flight first (:meth:`MpcCueing.know_flight`; ``fly`` and the batch do so
+    through :func:`spheresim.cueing.give_flight`), each horizon step takes the aircraft's own
+    motion over it: its mean body rate over the step and its mean specific force over the step
+    widened by ``preview_force_smoothing_s`` on either side (:class:`_FlightAhead`), each
+    step's force weighted by its own size. The cockpit can then start a tilt before the force
+    turns, and give a rotation's onset knowing when it stops: what the whole-flight bound
+    (``spheresim.bench.cue_bound``) does and a causal cueing cannot. For recordings and
+    scripted maneuvers replayed (shows, debriefs); a live source does not send its future, so
+    ``spheresim run`` refuses it (``cueing.OFFLINE_ONLY``). Everything else (cost, limits,
+    solver, the running normalisation) is the ``mpc`` mode's.
 
 Cost, summed over the steps of the horizon (each term ``(error / scale)^2``, the scales in
 ``[mpc]``)
@@ -204,7 +216,8 @@ def _skew(u: np.ndarray) -> np.ndarray:
 
 @nb.njit(cache=True)
 def _qp_terms(q, qd, a_nom, w_a, u_a, inv_w2, inv_f2, inv_a2, xe, obs, Hc, L, M, steps_h):
-    """The quadratic model (``w_a``: the aircraft's predicted rate at each step, (N, 3)) in the
+    """The quadratic model (``w_a``, ``u_a``: the aircraft's predicted rate and force direction
+    at each step, (N, 3); ``inv_f2``: the force term's weight per step, (N,)) in the
     accelerations ``a`` ((N, 3) flattened, rad/s^2), linearised
     about the nominal ``a_nom`` (module docstring): its Hessian ``H`` (n, n) and linear term
     ``g`` (n,), and the canal output ``y = y0 + G_y a`` (rad/s, (n,) and (n, n)) and its value
@@ -286,7 +299,7 @@ def _qp_terms(q, qd, a_nom, w_a, u_a, inv_w2, inv_f2, inv_a2, xe, obs, Hc, L, M,
     # The products by loops over the block-triangular structure (G[r, c] = 0 for block(c) >
     # block(r)), not BLAS: a threaded BLAS on a loaded machine made the median step 10x slower.
     da = a_nom.ravel()
-    f0 = (u_nom - u_a.reshape(1, 3)).ravel()
+    f0 = (u_nom - u_a).ravel()
     y_nom = y0.copy()
     for r in range(n):
         top = 3 * (r // 3 + 1)
@@ -305,19 +318,62 @@ def _qp_terms(q, qd, a_nom, w_a, u_a, inv_w2, inv_f2, inv_a2, xe, obs, Hc, L, M,
         acc_f = 0.0
         for r in range(lo_i, n):
             acc_y += G_y[r, i] * y0[r]
-            acc_f += G_f[r, i] * f0[r]
-        g[i] = inv_w2 * acc_y + inv_f2 * acc_f
+            acc_f += G_f[r, i] * f0[r] * inv_f2[r // 3]
+        g[i] = inv_w2 * acc_y + acc_f
         for k in range(i, n):
             start = max(lo_i, 3 * (k // 3))
             acc_y = 0.0
             acc_f = 0.0
             for r in range(start, n):
                 acc_y += G_y[r, i] * G_y[r, k]
-                acc_f += G_f[r, i] * G_f[r, k]
-            H[i, k] = inv_w2 * acc_y + inv_f2 * acc_f
+                acc_f += G_f[r, i] * G_f[r, k] * inv_f2[r // 3]
+            H[i, k] = inv_w2 * acc_y + acc_f
             H[k, i] = H[i, k]
         H[i, i] += inv_a2
     return H, g, G_y, y0, y_nom
+
+
+class _FlightAhead:
+    """The known flight of ``mpc-preview``: per horizon step, the aircraft's mean rate and
+    specific force over the step (cockpit axes), from the flight's samples.
+
+    Parameters
+    ----------
+    t_s : (n,) array
+        The flight's sample times, s, increasing.
+    omega_I_rad_s, sf_I_m_s2 : (n, 3) arrays
+        Its angular velocity (rad/s) and specific force (m/s^2), cockpit axes.
+    smoothing_s : float
+        The force's windows are widened by this much on either side, s (a recording's jitter
+        and a scripted pilot's steps are not chased; the rates, which the canals take whole,
+        are not widened).
+    """
+
+    def __init__(self, t_s: np.ndarray, omega_I_rad_s: np.ndarray, sf_I_m_s2: np.ndarray, *,
+                 smoothing_s: float) -> None:
+        self.t = np.asarray(t_s, dtype=float)
+        # Cumulative sums: any window's mean in O(1), for uneven sample times too.
+        zero = np.zeros((1, 3))
+        self._cw = np.concatenate([zero, np.cumsum(omega_I_rad_s, axis=0)])
+        self._cf = np.concatenate([zero, np.cumsum(sf_I_m_s2, axis=0)])
+        self.smoothing_s = float(smoothing_s)
+
+    def _means(self, c: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+        n = len(self.t)
+        a = np.minimum(np.searchsorted(self.t, start), n - 1)
+        b = np.clip(np.searchsorted(self.t, end), a + 1, n)
+        # A window past the flight's end holds its last sample (the flight is taken to go on
+        # as it ended).
+        return (c[b] - c[a]) / (b - a)[:, None]
+
+    def over(self, t_s: float, t_end_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean rate (rad/s) and specific force (m/s^2), each (N, 3), over the steps ending
+        ``t_end_s`` (s) after ``t_s``; the first step's rate is the sample's at ``t_s``."""
+        end = t_s + np.asarray(t_end_s, dtype=float)
+        start = np.concatenate([[t_s], end[:-1]])
+        h = self.smoothing_s
+        return (self._means(self._cw, start, end),
+                self._means(self._cf, start - h, end + h))
 
 
 class MpcCueing:
@@ -331,6 +387,10 @@ class MpcCueing:
     limits : AxisLimits, optional, keyword-only
         The machine's joint rate and acceleration limits
         (:meth:`~spheresim.control.shaping.AxisLimits.from_machine`); None: unlimited.
+    preview : bool, keyword-only
+        ``mpc-preview``: the aircraft's motion over the horizon is the flight's own, known in
+        advance (:meth:`know_flight`, before the first sample), instead of the current
+        sample's held. Offline only: a live source does not send its future.
 
     Attributes
     ----------
@@ -342,15 +402,18 @@ class MpcCueing:
         Steps whose solve gave no finite solution (the nominal accelerations were used).
     """
 
-    mode = "mpc"
     #: Its start may be any orientation (:meth:`reset`'s ``q_start``): the force term brings
     #: the felt force in from there.
     starts_anywhere = True
 
     def __init__(self, params: CueingParams | MpcParams | None = None, *,
-                 limits: Any = None) -> None:
+                 limits: Any = None, preview: bool = False) -> None:
         params = mode_params(params, MpcParams, "mpc")
         self.params = p = params
+        self.mode = "mpc-preview" if preview else "mpc"
+        #: Whether the block must be given the whole flight (:meth:`know_flight`) first.
+        self.needs_flight = bool(preview)
+        self._ahead: _FlightAhead | None = None
         self._rate = None if limits is None else np.asarray(limits.rate_rad_s, dtype=float)
         self._accel = None if limits is None else np.asarray(limits.accel_rad_s2, dtype=float)
         h = p.step_s
@@ -430,8 +493,8 @@ class MpcCueing:
         z = np.zeros(3)
         zn = np.zeros((self._N, 3))
         hz = self._hz
-        _qp_terms(z, z, zn, zn, z, 1.0, 1.0, 1.0, self._xe, hz.obs, hz.Hc, hz.L, hz.M,
-                  hz.t_end_s)
+        _qp_terms(z, z, zn, zn, zn, 1.0, np.ones(self._N), 1.0, self._xe, hz.obs, hz.Hc, hz.L,
+                  hz.M, hz.t_end_s)
 
     def _solve_warm(self) -> None:
         # Set OSQP up (its symbolic factorisation) now, not in the first step.
@@ -456,6 +519,23 @@ class MpcCueing:
     def _sf_I(self, sample: Any) -> np.ndarray:
         return specific_force_or_unaccelerated_I(sample, gravity_m_s2=self.params.gravity_m_s2)
 
+    def know_flight(self, trace: Any) -> None:
+        """Give ``mpc-preview`` the whole flight (a :class:`~spheresim.sources.FlightTrace`,
+        or any sequence of samples in time order) before its first sample: its horizon then
+        sees the aircraft's motion to come. A no-op for ``mpc``."""
+        if not self.needs_flight:
+            return
+        samples = list(trace)
+        if not samples:
+            raise InputError("cueing mpc-preview: the flight has no samples")
+        t = np.array([float(s.t_s) for s in samples])
+        if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0.0):
+            raise InputError("cueing mpc-preview: the flight's times (t_s) must be finite and "
+                             "increasing")
+        w = np.array([self._omega_a(s) for s in samples])
+        f = np.array([self._sf_I(s) for s in samples])
+        self._ahead = _FlightAhead(t, w, f, smoothing_s=self.params.preview_force_smoothing_s)
+
     def _omega_a(self, sample: Any) -> np.ndarray:
         w = np.asarray(sample.omega_body_rad_s, dtype=float)
         if w.shape != (3,) or not np.all(np.isfinite(w)):
@@ -467,6 +547,9 @@ class MpcCueing:
         turned so that the felt force points along the aircraft's specific force, at rest; the
         pilot adapted to the aircraft's rate), or at the joint angles ``q_start`` (rad) if
         given (where the machine is, for a live start); returns the target for it."""
+        if self.needs_flight and self._ahead is None:
+            raise InputError("cueing mpc-preview needs the whole flight in advance "
+                             "(spheresim fly, the batch); a live flight cannot give it")
         f = self._sf_I(sample)
         if q_start is None:
             self.q = joint_angles(felt_force_start_orientation(sample, f))
@@ -496,20 +579,25 @@ class MpcCueing:
         self._lo[n:2 * n] = np.tile(np.minimum(-self._rate - self.qd, 0.0), self._N)
         self._hi[n:2 * n] = np.tile(np.maximum(self._rate - self.qd, 0.0), self._N)
 
-    def _quadratic_model(self, w_a: np.ndarray, u_a: np.ndarray, weight_f: float,
+    def _quadratic_model(self, w_a: np.ndarray, u_a: np.ndarray, weight_f: Any,
                          a_nom: np.ndarray, *, rotation_weight: float = 1.0
                          ) -> tuple[np.ndarray, ...]:
         """:func:`_qp_terms` at the block's state: ``H``, ``g`` of the cost with the canal
         output's quadratic weighted by ``rotation_weight``, and ``G_y``, ``y0``, ``y_nom``.
-        ``w_a``: the aircraft's current rate (3,), predicted to decay over the horizon."""
+        ``w_a``: the aircraft's current rate (3,), predicted to decay over the horizon, or its
+        rate at each step (N, 3); ``u_a`` its force direction (3,), held, or per step (N, 3);
+        ``weight_f`` the force term's weight, one or per step (N,)."""
         assert self.q is not None
         p = self.params
         hz = self._hz
-        w_pred = np.outer(hz.rate_decay, w_a)
+        w_pred = np.outer(hz.rate_decay, w_a) if w_a.ndim == 1 else w_a
+        u_pred = np.repeat(u_a[None, :], self._N, 0) if u_a.ndim == 1 else u_a
+        wf = np.full(self._N, weight_f) if np.ndim(weight_f) == 0 else weight_f
         return _qp_terms(
-            self.q, self.qd, np.ascontiguousarray(a_nom), w_pred, u_a,
+            self.q, self.qd, np.ascontiguousarray(a_nom), np.ascontiguousarray(w_pred),
+            np.ascontiguousarray(u_pred),
             rotation_weight / math.radians(p.rotation_error_scale_deg_s) ** 2,
-            weight_f / math.radians(p.sf_direction_error_scale_deg) ** 2,
+            np.ascontiguousarray(wf) / math.radians(p.sf_direction_error_scale_deg) ** 2,
             1.0 / p.joint_accel_scale_rad_s2 ** 2, self._xe, hz.obs, hz.Hc, hz.L, hz.M,
             hz.t_end_s)
 
@@ -568,8 +656,8 @@ class MpcCueing:
         # term's weight relative to the rotation's, as the ratio of those errors so far.
         s_w = math.radians(p.rotation_error_scale_deg_s)
         s_f = math.radians(p.sf_direction_error_scale_deg)
-        weight_f *= (p.sf_direction_ratio_weight * (s_f / s_w) ** 2
-                     * self._still.update(_interval_key(dt), w_a, f))
+        norm = (p.sf_direction_ratio_weight * (s_f / s_w) ** 2
+                * self._still.update(_interval_key(dt), w_a, f))
         # Nominal accelerations: the previous solution at the middle of each new step, the new
         # horizon starting dt later (held at the end).
         old = self._hz
@@ -579,7 +667,13 @@ class MpcCueing:
         a_nom = self._sol[i]
         n = self._n
         a_nom = np.clip(a_nom.ravel(), self._lo[:n], self._hi[:n]).reshape(self._N, 3)
-        x = self._solve(w_a, u_a, weight_f, a_nom)
+        if self._ahead is None:
+            x = self._solve(w_a, u_a, weight_f * norm, a_nom)
+        else:
+            w_k, f_k = self._ahead.over(float(sample.t_s), hz.t_end_s)
+            n_k = np.linalg.norm(f_k, axis=1)
+            u_k = np.where(n_k[:, None] > 1e-3, f_k / np.maximum(n_k, 1e-3)[:, None], 0.0)
+            x = self._solve(w_k, u_k, np.minimum(1.0, n_k / p.gravity_m_s2) * norm, a_nom)
         if x is None:
             self.fallbacks += 1
             x = a_nom.ravel()

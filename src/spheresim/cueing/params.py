@@ -164,6 +164,9 @@ class MpcParams:
         Gravity, m/s² (weight of the force; the specific force of a sample that has none).
     solver_max_iter : int
         Largest number of OSQP iterations per sample, -.
+    preview_force_smoothing_s : float
+        ``mpc-preview`` only: each horizon step's aircraft force is the mean of the known
+        flight's samples over the step widened by this much on either side, s.
     """
 
     horizon_steps: int = 10
@@ -178,6 +181,7 @@ class MpcParams:
     rate_prediction_time_constant_s: float = 1e6
     gravity_m_s2: float = 9.80665
     solver_max_iter: int = 60
+    preview_force_smoothing_s: float = 0.75
 
 
 @dataclass(frozen=True)
@@ -292,6 +296,7 @@ _RULES: dict[str, dict[str, tuple[str, str]]] = {
         "rate_prediction_time_constant_s": ("positive", "a positive number (s)"),
         "gravity_m_s2": ("positive", "a positive number (m/s^2)"),
         "solver_max_iter": ("iterations", "an integer from 1 to 100000"),
+        "preview_force_smoothing_s": ("nonnegative", "a number >= 0 (s)"),
     },
     "optimal": {
         "rotation_error_scale_deg_s": ("positive", "a positive number (deg/s)"),

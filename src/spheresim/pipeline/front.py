@@ -31,7 +31,7 @@ from ..control.shaping import (
     shaper_segment,
     shaper_step,
 )
-from ..cueing import CueTarget, make_cueing
+from ..cueing import CueTarget, give_flight, make_cueing
 from ..model.inverse_kinematics import InverseKinematics, joint_angles
 
 __all__ = ["FrontEnd", "FrontStep", "ManeuverFront"]
@@ -185,7 +185,9 @@ class FrontEnd:
         """The front part of a whole trace (a :class:`~spheresim.sources.FlightTrace`): at each
         sample the reference before its segment, the segment's acceleration over the interval
         to the next sample, the target. The machine starts at rest at the first target.
-        ``progress`` is called once per sample."""
+        ``progress`` is called once per sample. A cueing that uses the flight's future
+        (``mpc-preview``) is given the whole trace first."""
+        give_flight(self.cue, trace)
         t = np.asarray(trace.t_s)
         n = len(t)
         arr = {k: np.zeros((n, 3)) for k in ("q_target", "q_ref", "qd_ref", "qdd_ref")}
