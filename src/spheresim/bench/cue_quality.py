@@ -220,11 +220,13 @@ def main(argv: list[str] | None = None) -> int:
                 bar.advance(task)
     md = table(rows) + "\n\n" + time_table(rows)
     print(md)
-    met = [r for r in rows if r["mode"] == DEFAULT_CUEING and r["goal_met"]]
-    n_def = sum(r["mode"] == DEFAULT_CUEING for r in rows)
-    print(f"\ngoal met on {len(met)} of {n_def} flights with the default mode ({DEFAULT_CUEING}); "
-          f"within torque/current/voltage limits on "
-          f"{sum(r['within_limits'] for r in rows)} of {len(rows)} runs")
+    # Per mode run (the default, when it is among them, marked as such).
+    met = ", ".join(
+        f"{m}{' (the default)' if m == DEFAULT_CUEING else ''} "
+        f"{sum(r['goal_met'] for r in rows if r['mode'] == m)}" for m in modes)
+    print(f"\ngoals met, of {len(rows) // max(1, len(modes))} flights: {met}; within "
+          f"torque/current/voltage limits on {sum(r['within_limits'] for r in rows)} of "
+          f"{len(rows)} runs")
     for mode in modes:
         mine = [r.pop("_cueing_step_times_s") for r in rows if r["mode"] == mode]
         wall = np.concatenate([m[0] for m in mine])
