@@ -46,3 +46,18 @@ def run(cue, samples, dt: float) -> list:
 def angle(a: np.ndarray, b: np.ndarray) -> float:
     """Angle between two vectors, rad (accurate near 0 and pi)."""
     return math.atan2(float(np.linalg.norm(np.cross(a, b))), float(a @ b))
+
+
+def quality(samples, out, *, head=(0.0, -0.65, 0.0)):
+    """The cue-quality metric of a block's targets ``out`` over ``samples`` (the cockpit where
+    the targets ask, on time; the pilot's head ``head`` m from the centre, inner frame)."""
+    from spheresim.perception.metrics import cockpit_specific_force_I, cue_quality
+
+    P = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # body -> cockpit
+    t = np.array([s.t_s for s in samples])
+    R = np.array([o.R_BI for o in out])
+    w = np.array([o.omega_I_rad_s for o in out])
+    f_c = cockpit_specific_force_I(t, R, w, head_offset_m=np.array(head), gravity_m_s2=G)
+    return cue_quality(t, aircraft_omega_I=np.array([P @ s.omega_body_rad_s for s in samples]),
+                       aircraft_sf_I=np.array([P @ s.specific_force_body_m_s2 for s in samples]),
+                       cockpit_omega_I=w, cockpit_sf_I=f_c, gravity_m_s2=G)

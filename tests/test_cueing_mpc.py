@@ -33,7 +33,6 @@ from spheresim.cueing.mpc import felt_gravity_directions
 from spheresim.errors import InputError
 from spheresim.model.kinematics import orientation, velocity_jacobians
 from spheresim.model.machine import load_machine
-from spheresim.perception.metrics import cockpit_specific_force_I, cue_quality
 from spheresim.perception.vestibular import ROTATION_THRESHOLD_RAD_S, canal_model
 
 DT = 0.01
@@ -200,16 +199,6 @@ def test_joint_rates_and_accelerations_never_exceed_the_limits(q, qd_frac, rates
     _assert_within(out, qd_prev, LIMITS)
 
 
-def _quality(samples, out, *, head=(0.0, -0.65, 0.0)):
-    t = np.array([s.t_s for s in samples])
-    R = np.array([o.R_BI for o in out])
-    w = np.array([o.omega_I_rad_s for o in out])
-    f_c = cockpit_specific_force_I(t, R, w, head_offset_m=np.array(head), gravity_m_s2=G)
-    return cue_quality(t, aircraft_omega_I=np.array([P @ s.omega_body_rad_s for s in samples]),
-                       aircraft_sf_I=np.array([P @ s.specific_force_body_m_s2 for s in samples]),
-                       cockpit_omega_I=w, cockpit_sf_I=f_c, gravity_m_s2=G)
-
-
 def test_perceived_error_is_below_a_still_cockpits_in_a_flat_skidding_turn():
     # 0.5 s level; in 0.5 s into a flat turn on the rudder: yaw at 15 deg/s about the seat axis
     # with a side force of 3 m/s^2 (the pilot pushed sideways, 17 deg off the seat), held 5.5 s;
@@ -224,7 +213,7 @@ def test_perceived_error_is_below_a_still_cockpits_in_a_flat_skidding_turn():
         forces.append(np.array([0.0, 3.0 * x, -G]))
     samples = flight(rates, forces)
     out = run(make_cueing("mpc", limits=LIMITS), samples)
-    q = _quality(samples, out)
+    q = cue_samples.quality(samples, out)
     assert q.angular_velocity_ratio < 0.75
     assert q.sf_direction_ratio < 0.75
     assert q.mean_ratio < 0.6

@@ -31,7 +31,6 @@ from spheresim.cueing import (
 from spheresim.cueing.mpc import _FlightAhead
 from spheresim.errors import InputError
 from spheresim.model.machine import load_machine
-from spheresim.perception.metrics import cockpit_specific_force_I, cue_quality
 
 DT = 0.01
 flight = functools.partial(cue_samples.flight, dt=DT)
@@ -122,16 +121,6 @@ def _surge(t_turn_s=3.0, tilt_deg=25.0, n=700):
     return flight([np.zeros(3)] * n, forces)
 
 
-def _quality(samples, out, *, head=(0.0, -0.65, 0.0)):
-    t = np.array([s.t_s for s in samples])
-    R = np.array([o.R_BI for o in out])
-    w = np.array([o.omega_I_rad_s for o in out])
-    f_c = cockpit_specific_force_I(t, R, w, head_offset_m=np.array(head), gravity_m_s2=G)
-    return cue_quality(t, aircraft_omega_I=np.array([P @ s.omega_body_rad_s for s in samples]),
-                       aircraft_sf_I=np.array([P @ s.specific_force_body_m_s2 for s in samples]),
-                       cockpit_omega_I=w, cockpit_sf_I=f_c, gravity_m_s2=G)
-
-
 def test_the_tilt_starts_before_the_force_turns_and_is_felt_less():
     samples = _surge()
     up = np.array([0.0, -1.0, 0.0])
@@ -148,7 +137,7 @@ def test_the_tilt_starts_before_the_force_turns_and_is_felt_less():
     # and the pilot perceives the force's direction better over the flight (the one channel
     # the metric defines here: the aircraft does not rotate, so a still cockpit has no
     # rotation error to divide by)
-    qa, qb = _quality(samples, causal), _quality(samples, seen)
+    qa, qb = cue_samples.quality(samples, causal), cue_samples.quality(samples, seen)
     assert qb.sf_direction_error_deg < 0.5 * qa.sf_direction_error_deg
 
 
