@@ -503,6 +503,19 @@ def test_run_command_rejects_bad_specs():
         p.parse_args(["run", "--source", "x", "--estop-port", "1", "--no-estop-port"])
 
 
+@pytest.mark.parametrize("mode, reason", [("optimal", "stall a live flight"),
+                                          ("mpc-preview", "needs the flight's future")])
+def test_run_refuses_an_offline_only_cueing_in_one_line_with_its_reason(capsys, mode, reason):
+    from spheresim.cli import _parser as cli_parser
+
+    with pytest.raises(SystemExit) as e:
+        cli_parser().parse_args(["run", "--source", "csv:x.csv", "--cueing", mode])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"'{mode}' is offline only" in err and reason in err and "spheresim fly" in err
+    assert "expected one of perceptual" in err
+
+
 def test_run_parser_offers_every_controller_and_cueing_mode():
     # The choices of `run` (and `fly`) are the registries', and every registered controller
     # builds through make_controller.

@@ -27,7 +27,7 @@ from urllib.parse import urlsplit
 
 # The registries: the names --controller and --cueing offer.
 from ..control.registry import CONTROLLERS
-from ..cueing import LIVE_CUEING_MODES
+from ..cueing import LIVE_CUEING_MODES, OFFLINE_ONLY
 from .log_flight import CUE_QUALITY_KEYS
 from .rtenv import AFFINITY_CHOICES, SCHED_CHOICES
 
@@ -145,6 +145,16 @@ def build_drive(spec: str, machine, *, rate_hz: float = 1000.0, jitter_s: float 
                          allow_remote=allow_remote, bind_host=bind_host)
 
 
+
+def _live_cueing(mode: str) -> str:
+    """``--cueing`` of ``run``: an offline-only mode is refused with its reason (the parser's
+    choices then refuse an unknown one)."""
+    if mode in OFFLINE_ONLY:
+        raise argparse.ArgumentTypeError(
+            f"{mode!r} is offline only ({OFFLINE_ONLY[mode]}; spheresim fly flies it); "
+            f"expected one of {', '.join(LIVE_CUEING_MODES)}")
+    return mode
+
 def add_run_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``run`` to an ``argparse`` sub-parser set; returns its parser."""
     p = subparsers.add_parser(
@@ -194,6 +204,7 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
     from ..cueing import DEFAULT_CUEING
 
     p.add_argument("--cueing", default=DEFAULT_CUEING, choices=list(LIVE_CUEING_MODES),
+                   type=_live_cueing,
                    help="motion cueing of the live flight (the offline-only modes of "
                         "spheresim fly are not offered)")
     p.add_argument("--cueing-config", help="TOML file of cueing parameters")
