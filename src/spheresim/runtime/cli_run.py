@@ -145,7 +145,6 @@ def build_drive(spec: str, machine, *, rate_hz: float = 1000.0, jitter_s: float 
                          allow_remote=allow_remote, bind_host=bind_host)
 
 
-
 def _live_cueing(mode: str) -> str:
     """``--cueing`` of ``run``: an offline-only mode is refused with its reason (the parser's
     choices then refuse an unknown one)."""
@@ -154,6 +153,7 @@ def _live_cueing(mode: str) -> str:
             f"{mode!r} is offline only ({OFFLINE_ONLY[mode]}; spheresim fly flies it); "
             f"expected one of {', '.join(LIVE_CUEING_MODES)}")
     return mode
+
 
 def add_run_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``run`` to an ``argparse`` sub-parser set; returns its parser."""
