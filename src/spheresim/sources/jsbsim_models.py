@@ -39,7 +39,8 @@ from pathlib import Path
 
 from spheresim.errors import SourceError
 
-__all__ = ["Correction", "CORRECTIONS", "corrected_aircraft_dir", "corrected_model_text"]
+__all__ = ["CORRECTIONS", "PRECONDITIONS", "Correction", "corrected_aircraft_dir",
+           "corrected_model_text"]
 
 
 @dataclass(frozen=True)
@@ -73,12 +74,15 @@ CORRECTIONS: tuple[Correction, ...] = (
     ),
 )
 
-# the left flaperon's definition that makes the sum wrong; if it changes, so may the meaning
-# of the sum, and the corrections are not applied
-_F16_LEFT_FLAPERON = re.compile(
-    r'<summer name="fcs/left-flaperon-norm">\s*<input>-fcs/tef-control</input>\s*'
-    r"<input>-fcs/aileron-speed-compensated</input>"
-)
+#: Per aircraft, text its corrections assume, each found exactly once or none is applied. The
+#: F-16's: the left flaperon's definition that makes the sum wrong (if it changes, so may the
+#: meaning of the sum).
+PRECONDITIONS: dict[str, tuple[re.Pattern[str], ...]] = {
+    "f16": (re.compile(
+        r'<summer name="fcs/left-flaperon-norm">\s*<input>-fcs/tef-control</input>\s*'
+        r"<input>-fcs/aileron-speed-compensated</input>"
+    ),),
+}
 
 _made: dict[tuple[str, str], Path] = {}
 _tmp_root: Path | None = None
@@ -90,13 +94,13 @@ def corrected_model_text(aircraft: str, text: str) -> tuple[str, tuple[str, ...]
     """The model file's text with the known corrections, and the names of those applied.
 
     All of an aircraft's corrections are applied together or none is: when any of them is not
-    found exactly once (or the F-16's left flaperon is not defined as above), the text is
-    returned as it is with no names.
+    found exactly once, or any of its :data:`PRECONDITIONS` is not (the F-16's left flaperon
+    defined as above), the text is returned as it is with no names.
     """
     mine = [c for c in CORRECTIONS if c.aircraft == aircraft]
     if not mine:
         return text, ()
-    if aircraft == "f16" and len(_F16_LEFT_FLAPERON.findall(text)) != 1:
+    if any(len(p.findall(text)) != 1 for p in PRECONDITIONS.get(aircraft, ())):
         return text, ()
     out = text
     for c in mine:
