@@ -25,7 +25,8 @@ Prediction with the flight known (``mpc-preview``, offline only)
     (``spheresim.bench.cue_bound``) does and a causal cueing cannot. For recordings and
     scripted maneuvers replayed (shows, debriefs); a live source does not send its future, so
     ``spheresim run`` refuses it (``cueing.OFFLINE_ONLY``). Everything else (cost, limits,
-    solver, the running normalisation) is the ``mpc`` mode's.
+    solver, the running normalisation) is the ``mpc`` mode's; ``rate_prediction_time_constant_s``
+    does not apply (the rates are the flight's).
 
 Cost, summed over the steps of the horizon (each term ``(error / scale)^2``, the scales in
 ``[mpc]``)
