@@ -46,8 +46,8 @@ Cost, summed over the steps of the horizon (each term ``(error / scale)^2``, the
       aircraft's specific-force direction, weighted by ``min(1, |f_a| / g)`` as the metric does
       (near 0 g the direction hardly matters). Rotation about the felt vertical does not change
       ``u_s``, so it is free here and the canal term makes it the aircraft's, 1:1 and without
-      end. The otolith filter is not modelled (optional in the issue): the aircraft's force is
-      held constant over the horizon, so its lead would add nothing to the prediction;
+      end. The otolith filter is not modelled (optional in the issue): on the force term, with
+      its own error state, it gave no gain for ``mpc`` nor ``mpc-preview`` (docs/fly.md);
     - joint accelerations (``joint_accel_scale_rad_s2``): smoothness, and a unique solution at
       the gimbal lock.
 
