@@ -1,7 +1,8 @@
 """Tests of the model-predictive cueing with the flight known in advance (``mpc-preview``): its
 windows against a direct computation, the same motion as ``mpc`` where the future is what
 ``mpc`` predicts (a steady flight), a tilt started before the force turns where ``mpc`` cannot,
-the machine's limits over random flights, and that only offline paths can fly it."""
+the machine's limits over random flights, and that it flies only where the flight is known:
+offline, or live from a recording played back, never from a live simulator."""
 
 from __future__ import annotations
 
@@ -23,14 +24,19 @@ from spheresim.control.shaping import AxisLimits
 from spheresim.cueing import (
     CUEING_MODES,
     LIVE_CUEING_MODES,
+    NEEDS_FLIGHT,
     OFFLINE_ONLY,
     MpcCueing,
     give_flight,
     make_cueing,
 )
-from spheresim.cueing.mpc import _FlightAhead
+from spheresim.cueing.mpc import _FlightAhead, felt_gravity_directions
 from spheresim.errors import InputError
 from spheresim.model.machine import load_machine
+from spheresim.runtime import front_ring as fr
+from spheresim.runtime.front_half import FrontHalf
+from spheresim.runtime.paced import PacedTraceSource
+from spheresim.sources.base import FlightSample
 
 DT = 0.01
 flight = functools.partial(cue_samples.flight, dt=DT)
@@ -44,16 +50,19 @@ def _run(mode, samples):
     return cue, cue_samples.run(cue, samples, dt=DT)
 
 
-def test_mode_is_offline_only():
-    assert "mpc-preview" in CUEING_MODES and "mpc-preview" in OFFLINE_ONLY
-    assert "mpc-preview" not in LIVE_CUEING_MODES
+def test_mode_needs_the_flight():
+    assert "mpc-preview" in CUEING_MODES and "mpc-preview" in NEEDS_FLIGHT
+    # live from a source that knows its flight (the loop refuses the others: test_runtime_io)
+    assert "mpc-preview" in LIVE_CUEING_MODES and "mpc-preview" not in OFFLINE_ONLY
     cue = make_cueing("mpc-preview")
     assert isinstance(cue, MpcCueing) and cue.mode == "mpc-preview" and cue.needs_flight
     assert make_cueing("mpc").mode == "mpc" and not make_cueing("mpc").needs_flight
-    assert _parser().parse_args(["fly", "--out", "x", "--cueing", "mpc-preview"]).cueing \
-        == "mpc-preview"
-    with pytest.raises(SystemExit):
-        _parser().parse_args(["run", "--source", "csv:x.csv", "--cueing", "mpc-preview"])
+    for command in ("fly", "run"):
+        args = ["--out", "x"] if command == "fly" else ["--source", "csv:x.csv"]
+        assert _parser().parse_args([command, *args, "--cueing", "mpc-preview"]).cueing \
+            == "mpc-preview"
+    with pytest.raises(InputError, match="'mpc-preview': it needs the flight's future"):
+        give_flight(make_cueing("mpc-preview"), None)
 
 
 def test_it_refuses_to_start_without_the_flight():
@@ -139,6 +148,29 @@ def test_the_tilt_starts_before_the_force_turns_and_is_felt_less():
     # rotation error to divide by)
     qa, qb = cue_samples.quality(samples, causal), cue_samples.quality(samples, seen)
     assert qb.sf_direction_error_deg < 0.5 * qa.sf_direction_error_deg
+
+
+def test_a_recording_played_back_live_is_cued_with_its_future():
+    # The real-time loop's front half (as in its worker), polled on the loop's clock, flies a
+    # paced recording of the surge: it gives the block the recording, so the tilt starts
+    # before the force turns, as offline; with mpc the felt force is still upright then.
+    samples = [FlightSample(t_s=s.t_s, R_nb=s.R_nb, euler_rad=s.euler_rad,
+                            omega_body_rad_s=s.omega_body_rad_s,
+                            specific_force_body_m_s2=s.specific_force_body_m_s2)
+               for s in _surge()]
+    k = int(2.9 / DT)
+    tilts = {}
+    for mode in ("mpc", "mpc-preview"):
+        ring = fr.FrontRing(rows=1024)
+        half = FrontHalf(PacedTraceSource(samples), LIMITS, cueing=mode, ring=ring,
+                         max_gap_s=1e9)
+        for i in range(k + 1):
+            half.step(DT * i)
+        rows = np.array([ring.rows[j % ring.rows.shape[0]].copy() for j in range(1, k + 2)])
+        assert rows[0, fr.R_KIND] == fr.K_RESYNC and np.all(rows[1:, fr.R_KIND] == fr.K_SAMPLE)
+        u = felt_gravity_directions(rows[-1, fr.R_Q:fr.R_Q + 3])
+        tilts[mode] = math.degrees(angle(u, np.array([0.0, -1.0, 0.0])))
+    assert tilts["mpc"] < 0.1 and tilts["mpc-preview"] > 1.0
 
 
 @settings(max_examples=25, deadline=None)

@@ -503,17 +503,28 @@ def test_run_command_rejects_bad_specs():
         p.parse_args(["run", "--source", "x", "--estop-port", "1", "--no-estop-port"])
 
 
-@pytest.mark.parametrize("mode, reason", [("optimal", "stall a live flight"),
-                                          ("mpc-preview", "needs the flight's future")])
-def test_run_refuses_an_offline_only_cueing_in_one_line_with_its_reason(capsys, mode, reason):
+def test_run_refuses_an_offline_only_cueing_in_one_line_with_its_reason(capsys):
     from spheresim.cli import _parser as cli_parser
 
     with pytest.raises(SystemExit) as e:
-        cli_parser().parse_args(["run", "--source", "csv:x.csv", "--cueing", mode])
+        cli_parser().parse_args(["run", "--source", "csv:x.csv", "--cueing", "optimal"])
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert f"'{mode}' is offline only" in err and reason in err and "spheresim fly" in err
-    assert "expected one of perceptual" in err
+    assert "'optimal' is offline only" in err and "stall a live flight" in err
+    assert "spheresim fly" in err and "expected one of perceptual" in err
+
+
+def test_run_refuses_mpc_preview_from_a_live_simulator_in_one_line(capsys):
+    # A live simulator does not send its future: refused before anything moves, one line,
+    # exit 2 (a recording or a maneuver played back is flown: test_cueing_mpc_preview.py).
+    from spheresim.cli import main
+
+    code = main(["run", "--source", "fgnative://127.0.0.1:0", "--cueing", "mpc-preview",
+                 "--duration", "1", "--no-estop-port", "--front-worker", "off"])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'mpc-preview' cannot fly this source live" in err[0]
+    assert "a live simulator (fgnative://, xplane://) does not send" in err[0]
 
 
 def test_run_parser_offers_every_controller_and_cueing_mode():
@@ -533,13 +544,22 @@ def test_run_parser_offers_every_controller_and_cueing_mode():
     assert "perceptual" in LIVE_CUEING_MODES and "optimal" in OFFLINE_ONLY
 
 
-@pytest.mark.parametrize("mode, reason", [("optimal", "stall a live flight"),
-                                          ("mpc-preview", "needs the flight's future")])
-def test_an_offline_only_cueing_is_refused_by_the_real_time_loop_with_its_reason(machine, mode,
-                                                                                reason):
+def test_an_offline_only_cueing_is_refused_by_the_real_time_loop_with_its_reason(machine):
     from spheresim.errors import InputError
 
-    with pytest.raises(InputError, match=rf"cueing '{mode}' is offline only .*{reason}.*"
-                                         r"expected one of perceptual"):
+    with pytest.raises(InputError, match=r"cueing 'optimal' is offline only .*stall a live "
+                                         r"flight.*expected one of perceptual"):
         RealTimeLoop(PacedTraceSource(trace()), machine, clock=FakeClock(1e-3),
-                     cueing=mode, keyboard=False)
+                     cueing="optimal", keyboard=False)
+
+
+def test_a_cueing_that_needs_the_flight_is_refused_by_a_source_that_cannot_know_it(machine):
+    # Samples stamped with the loop's times, as a live simulator's arrive: the source has no
+    # flight to give, so mpc-preview is refused; the same recording with its own times is not.
+    from spheresim.errors import InputError
+
+    with pytest.raises(InputError, match=r"cueing 'mpc-preview' cannot fly this source live: "
+                                         r"it needs the flight's future"):
+        RealTimeLoop(PacedTraceSource(trace(), rebase_time=True), machine,
+                     clock=FakeClock(1e-3), cueing="mpc-preview", keyboard=False)
+    assert PacedTraceSource(trace()).known_flight is not None

@@ -14,7 +14,8 @@ CueTarget`` (the same in batch, in a paced real-time loop and in tests):
   (:mod:`spheresim.cueing.mpc`).
 - ``--cueing mpc-preview`` (:class:`MpcCueing` with ``preview=True``): the same with the
   flight known in advance (a recording, a scripted maneuver): its horizon sees the aircraft's
-  motion to come. Offline only; the block is given the flight first (:func:`give_flight`).
+  motion to come. The block is given the flight first (:func:`give_flight`): offline, or
+  live from a recording or a maneuver played back (:data:`NEEDS_FLIGHT`).
 - :class:`OptimalCueing` (``--cueing optimal``): LQ-optimal, a linear time-invariant filter
   from the aircraft's motion to the cockpit's, designed once by a Riccati equation with the
   vestibular model in the loop (:mod:`spheresim.cueing.optimal`).
@@ -85,7 +86,15 @@ DEFAULT_CUEING: str = CUEING_MODES[0]
 OFFLINE_ONLY: dict[str, str] = {
     "optimal": "it designs its gains at the first sample of each new sample period (~0.5 s "
                "each), which would stall a live flight",
-    "mpc-preview": "it needs the flight's future, which a live source does not send",
+}
+#: Modes that need the whole flight before its first sample (:func:`give_flight`), and why.
+#: Offline they always have it; the real-time loop flies them only from a source that knows
+#: its flight (:func:`known_flight`: a recording or a scripted maneuver played back, ``csv:``
+#: and ``jsbsim:``), never from a live simulator, which does not send its future.
+NEEDS_FLIGHT: dict[str, str] = {
+    "mpc-preview": "it needs the flight's future, which a recording or a maneuver played back "
+                   "(csv:, jsbsim:) knows and a live simulator (fgnative://, xplane://) does "
+                   "not send",
 }
 #: The section of the cueing parameters (``defaults.toml``) each mode reads.
 PARAMS_SECTION: dict[str, str] = {"perceptual": "perceptual", "attitude": "attitude",
@@ -127,17 +136,30 @@ def make_cueing(mode: str, params_path=None, *, limits=None):
     raise InputError(f"cueing {mode!r} is unknown; expected one of {', '.join(CUEING_MODES)}")
 
 
+def known_flight(source: Any) -> Any:
+    """The whole flight a live source will send (its ``known_flight``: a ``FlightTrace`` whose
+    samples carry the times they are sent with), or None for a source that cannot know it (a
+    live simulator over UDP)."""
+    return getattr(source, "known_flight", None)
+
+
 def give_flight(block: Any, trace: Any) -> None:
     """Give a cueing block the whole flight (a ``FlightTrace``) before its first sample, if it
-    uses one (``needs_flight``: ``mpc-preview``); the causal modes ignore it. Every offline
-    path that steps a block over a known trace calls this first."""
+    uses one (``needs_flight``: ``mpc-preview``); the causal modes ignore it. Every path that
+    steps a block over a known flight calls this first: offline over its trace, the real-time
+    loop over its source's :func:`known_flight`. A block that needs the flight and is given
+    None raises :class:`~spheresim.errors.InputError`."""
     if getattr(block, "needs_flight", False):
+        if trace is None:
+            from ..errors import InputError
+            raise InputError(f"cueing {block.mode!r}: {NEEDS_FLIGHT.get(block.mode, '')}")
         block.know_flight(trace)
 
 
 __all__ = [
     "CUEING_MODES",
     "LIVE_CUEING_MODES",
+    "NEEDS_FLIGHT",
     "OFFLINE_ONLY",
     "PARAMS_SECTION",
     "DEFAULT_CUEING",
@@ -158,5 +180,6 @@ __all__ = [
     "felt_gravity_direction_I",
     "load_cueing_params",
     "give_flight",
+    "known_flight",
     "make_cueing",
 ]

@@ -15,18 +15,19 @@ Prediction (causal, ``mpc``)
     step, ``3 N`` of them); the joint rates and angles follow exactly from the block's own state
     ``(q, qd)``.
 
-Prediction with the flight known (``mpc-preview``, offline only)
-    Given the whole flight first (:meth:`MpcCueing.know_flight`; ``fly`` and the batch do so
-    through :func:`spheresim.cueing.give_flight`), each horizon step takes the aircraft's own
-    motion over it: its mean body rate over the step and its mean specific force over the step
-    widened by ``preview_force_smoothing_s`` on either side (:class:`_FlightAhead`), each
-    step's force weighted by its own size. The cockpit can then start a tilt before the force
-    turns, and give a rotation's onset knowing when it stops: what the whole-flight bound
-    (``spheresim.bench.cue_bound``) does and a causal cueing cannot. For recordings and
-    scripted maneuvers replayed (shows, debriefs); a live source does not send its future, so
-    ``spheresim run`` refuses it (``cueing.OFFLINE_ONLY``). Everything else (cost, limits,
-    solver, the running normalisation) is the ``mpc`` mode's; ``rate_prediction_time_constant_s``
-    does not apply (the rates are the flight's).
+Prediction with the flight known (``mpc-preview``)
+    Given the whole flight first (:meth:`MpcCueing.know_flight`; ``fly``, the batch and the
+    real-time loop's front half do so through :func:`spheresim.cueing.give_flight`), each
+    horizon step takes the aircraft's own motion over it: its mean body rate over the step and
+    its mean specific force over the step widened by ``preview_force_smoothing_s`` on either
+    side (:class:`_FlightAhead`), each step's force weighted by its own size. The cockpit can
+    then start a tilt before the force turns, and give a rotation's onset knowing when it
+    stops: what the whole-flight bound (``spheresim.bench.cue_bound``) does and a causal
+    cueing cannot. For recordings and scripted maneuvers replayed (shows, debriefs), offline
+    or played back on the machine; a live simulator does not send its future, so ``spheresim
+    run`` refuses it from one (``cueing.NEEDS_FLIGHT``). Everything else (cost, limits, solver,
+    the running normalisation) is the ``mpc`` mode's; ``rate_prediction_time_constant_s`` does
+    not apply (the rates are the flight's).
 
 Cost, summed over the steps of the horizon (each term ``(error / scale)^2``, the scales in
 ``[mpc]``)
@@ -550,7 +551,8 @@ class MpcCueing:
         given (where the machine is, for a live start); returns the target for it."""
         if self.needs_flight and self._ahead is None:
             raise InputError("cueing mpc-preview needs the whole flight in advance "
-                             "(spheresim fly, the batch); a live flight cannot give it")
+                             "(spheresim fly, the batch, or run from a recording played back); "
+                             "a live simulator cannot give it")
         f = self._sf_I(sample)
         if q_start is None:
             self.q = joint_angles(felt_force_start_orientation(sample, f))

@@ -206,7 +206,8 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--cueing", default=DEFAULT_CUEING, choices=list(LIVE_CUEING_MODES),
                    type=_live_cueing,
                    help="motion cueing of the live flight (the offline-only modes of "
-                        "spheresim fly are not offered)")
+                        "spheresim fly are not offered; mpc-preview needs a recording or a "
+                        "maneuver played back: csv: or jsbsim:)")
     p.add_argument("--cueing-config", help="TOML file of cueing parameters")
     p.add_argument("--aircraft", help="JSBSim aircraft (jsbsim: sources)")
     p.add_argument("--watchdog-s", type=float, default=0.1,

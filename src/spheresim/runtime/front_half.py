@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from ..control.shaping import AxisLimits
+from ..cueing import give_flight, known_flight
 from ..pipeline.front import FrontEnd
 from .front_ring import (
     C_ANCHOR,
@@ -77,6 +78,9 @@ class FrontHalf:
         self.source = source
         self.gate = SampleGate(need_specific_force=(cueing == "specific-force"))
         self.front = FrontEnd(limits, cueing=cueing, cueing_params=cueing_params)
+        # A cueing that needs the flight in advance gets it from a source that knows it (a
+        # recording played back); the loop has refused the others before starting.
+        give_flight(self.front.cue, known_flight(source))
         self.ring = ring
         self.max_gap_s = float(max_gap_s)
         self.epoch = 0

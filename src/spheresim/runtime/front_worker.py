@@ -200,14 +200,17 @@ def warm_cueing(limits, cueing: str, cueing_params) -> None:
     (and the arrival gap starts a new epoch)."""
     import numpy as np
 
+    from ..cueing import give_flight
     from ..pipeline.front import FrontEnd
     from .gate import CheckedSample
 
     fe = FrontEnd(limits, cueing=cueing, cueing_params=cueing_params)
     g = np.array([0.0, 0.0, -9.80665])
-    fe.reset(CheckedSample(0.0, np.eye(3), np.zeros(3), np.zeros(3), g), q_anchor=np.zeros(3))
-    for k in range(1, 4):
-        fe.target(CheckedSample(0.01 * k, np.eye(3), np.zeros(3), np.zeros(3), g), 0.01)
+    level = [CheckedSample(0.01 * k, np.eye(3), np.zeros(3), np.zeros(3), g) for k in range(4)]
+    give_flight(fe.cue, level)  # a cueing that needs the flight: this one's
+    fe.reset(level[0], q_anchor=np.zeros(3))
+    for s in level[1:]:
+        fe.target(s, 0.01)
 
 
 class FrontWorker:

@@ -65,7 +65,13 @@ import numpy as np
 from ..control.base import Reference
 from ..control.compiled import CompiledController, ControllerBlock
 from ..control.factory import CONTROLLERS, make_controller
-from ..cueing import DEFAULT_CUEING, LIVE_CUEING_MODES, OFFLINE_ONLY
+from ..cueing import (
+    DEFAULT_CUEING,
+    LIVE_CUEING_MODES,
+    NEEDS_FLIGHT,
+    OFFLINE_ONLY,
+    known_flight,
+)
 from ..errors import InputError
 from ..model.machine import Machine, load_machine
 from . import front_ring as fr
@@ -302,6 +308,9 @@ class RealTimeLoop:
         if cueing not in LIVE_CUEING_MODES:
             raise InputError(f"cueing {cueing!r} is unknown; expected one of "
                              f"{', '.join(LIVE_CUEING_MODES)}")
+        if cueing in NEEDS_FLIGHT and known_flight(source) is None:
+            raise InputError(f"cueing {cueing!r} cannot fly this source live: "
+                             f"{NEEDS_FLIGHT[cueing]}")
         if controller not in CONTROLLERS:
             raise InputError(f"controller {controller!r} is unknown; expected one of "
                              f"{', '.join(CONTROLLERS)}")

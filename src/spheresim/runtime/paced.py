@@ -5,7 +5,9 @@ JSBSim maneuvers or a CSV replay) behind the live-source interface of the real-t
 ``poll(now_s)`` returns the newest sample whose time since the trace's first sample is at most
 the time since the first poll, or None when no new one is due (older samples due at the same
 poll, after a late tick, count as rejected ``superseded``: ``received == accepted +
-rejected``); ``close()``; ``stats`` (``received``, ``accepted``, ``rejected``) and ``events``.
+rejected``); ``close()``; ``stats`` (``received``, ``accepted``, ``rejected``) and
+``events``; and, unlike a live simulator, ``known_flight``: the flight it will send, for a
+cueing that needs it in advance (``mpc-preview``).
 """
 
 from __future__ import annotations
@@ -80,6 +82,13 @@ class PacedTraceSource:
     def started(self) -> bool:
         """Whether the playback's clock has started (at the first :meth:`poll`)."""
         return self._start is not None
+
+    @property
+    def known_flight(self) -> FlightTrace | None:
+        """The whole flight this source will send (``spheresim.cueing.known_flight``: what a
+        cueing that needs the flight in advance is given), or None when its samples are
+        stamped with loop times instead of the trace's (``rebase_time``)."""
+        return None if self.rebase_time else self.trace
 
     @property
     def duration_s(self) -> float:
