@@ -429,7 +429,7 @@ def test_run_and_replay_commands(tmp_path, capsys):
 
 def test_run_reports_its_realtime_settings_and_the_floor_beside_its_misses(tmp_path, capsys):
     csv_path = tmp_path / "flight.csv"
-    tr = trace(0.6)
+    tr = trace(4.0)  # longer than the run and its floors: the source could go on sending
     with open(csv_path, "w") as fh:
         fh.write("t,roll_deg,pitch_deg,heading_deg\n")
         for t, (r, p, h) in zip(tr.t_s, np.degrees(tr.euler_rad)):
@@ -439,6 +439,10 @@ def test_run_reports_its_realtime_settings_and_the_floor_beside_its_misses(tmp_p
     args = _parser().parse_args([*base, "--json"])
     assert args.func(args) == 0
     out = json.loads(capsys.readouterr().out)
+    # The source's samples are those of the run's own time (100 Hz over its loop time,
+    # parking included), none of the floor measured after it: the front half stops with the
+    # run, and the empty loop runs alone.
+    assert out["packets"]["received"] <= 100.0 * out["duration_s"] + 2
     fl = out["floor"]
     # As long as the run (0.5 s at 1 kHz), before and after it.
     assert fl["before"]["ticks"] == fl["after"]["ticks"] == 500

@@ -1165,6 +1165,9 @@ class RealTimeLoop:
                         if interrupts > 2:
                             break
             run_wall_s = time.perf_counter() - wall0
+            # The front half ends with the run: its source's counts are the run's, and the
+            # floor after it is measured without a worker still polling and cueing beside it.
+            self._stop_front(t)
             if real and self.floor_s is not None:
                 # The machine is parked (or in e-stop at standstill): brake the drive, as at
                 # the end of every run, before the empty loop runs without commanding it.
@@ -1182,15 +1185,6 @@ class RealTimeLoop:
         p50, p99 = _percentiles(hist, ticks)
         i50, i99 = _percentiles(intake_hist, ticks)
         u50, u99 = _percentiles(cpu_hist, ticks)
-        if self._worker is not None:  # its final counts (it stops polling here)
-            try:
-                self._front_events(t, self._worker.stop())
-            except Exception as exc:
-                self._event(t, "exception", block="front-end worker", error=repr(exc)[:300])
-            if self._worker.stats:
-                self._front_stats = self._worker.stats
-        elif self.front_half is not None:
-            self._front_stats = self.front_half.stats()
         fs = self._front_stats
         rejected = dict(fs.get("rejected", {}))
         received = int(fs.get("received", 0))
@@ -1247,6 +1241,19 @@ class RealTimeLoop:
             details=details)
         self._event(t, "run_end", report=self.report.to_json())
         return self.report
+
+    def _stop_front(self, t: float) -> None:
+        """At the run's end (loop time ``t``, s): the worker stops polling and gives its last
+        events and final counts; an in-process front half's counts are taken."""
+        if self._worker is not None:
+            try:
+                self._front_events(t, self._worker.stop())
+            except Exception as exc:
+                self._event(t, "exception", block="front-end worker", error=repr(exc)[:300])
+            if self._worker.stats:
+                self._front_stats = self._worker.stats
+        elif self.front_half is not None:
+            self._front_stats = self.front_half.stats()
 
     def _floor(self, env: RealTimeEnvironment | None) -> dict:
         """The empty busy-waiting loop, on the loop's core, never under SCHED_FIFO."""
