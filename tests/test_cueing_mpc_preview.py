@@ -36,7 +36,7 @@ from spheresim.model.machine import load_machine
 from spheresim.runtime import front_ring as fr
 from spheresim.runtime.front_half import FrontHalf
 from spheresim.runtime.paced import PacedTraceSource
-from spheresim.sources.base import FlightSample
+from spheresim.sources.base import FlightSample, FlightTrace
 
 DT = 0.01
 flight = functools.partial(cue_samples.flight, dt=DT)
@@ -148,6 +148,30 @@ def test_the_tilt_starts_before_the_force_turns_and_is_felt_less():
     # rotation error to divide by)
     qa, qb = cue_samples.quality(samples, causal), cue_samples.quality(samples, seen)
     assert qb.sf_direction_error_deg < 0.5 * qa.sf_direction_error_deg
+
+
+@pytest.mark.parametrize("with_force", [True, False])
+def test_a_trace_is_read_from_its_arrays_as_from_its_samples(with_force):
+    # A FlightTrace (a live run's recording: maybe an hour of it) is read from its arrays, not
+    # one sample object per row; the windows are those of the samples read one by one
+    # (FlightTrace's own iteration), with and without a specific force (unaccelerated flight
+    # from the attitude).
+    rng = np.random.default_rng(5)
+    n = 240
+    rates = rng.uniform(-0.5, 0.5, (n, 3))
+    forces = [np.array([0.0, 0.0, -G]) + rng.uniform(-3.0, 3.0, 3) for _ in range(n)]
+    s = flight(rates, forces if with_force else [None] * n)
+    tr = FlightTrace(t_s=np.array([x.t_s for x in s]), R_nb=np.array([x.R_nb for x in s]),
+                     euler_rad=np.array([x.euler_rad for x in s]),
+                     omega_body_rad_s=rates,
+                     specific_force_body_m_s2=np.array(forces) if with_force else None)
+    fast, slow = make_cueing("mpc-preview"), make_cueing("mpc-preview")
+    fast.know_flight(tr)
+    slow.know_flight(list(tr))
+    ends = np.array([0.01, 0.21, 0.41, 1.5, 3.0])
+    for t in (0.0, 0.37, 1.2, 2.39):
+        for a, b in zip(fast._ahead.over(t, ends), slow._ahead.over(t, ends)):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
 
 
 def test_a_recording_played_back_live_is_cued_with_its_future():

@@ -114,6 +114,7 @@ from ..model.kinematics import (
 )
 from ..perception.running import StillCockpitError
 from ..perception.vestibular import ROTATION_THRESHOLD_RAD_S, canal_model
+from ..sources.base import FlightTrace
 from .attitude import (
     CueTarget,
     P,
@@ -523,19 +524,29 @@ class MpcCueing:
 
     def know_flight(self, trace: Any) -> None:
         """Give ``mpc-preview`` the whole flight (a :class:`~spheresim.sources.FlightTrace`,
-        or any sequence of samples in time order) before its first sample: its horizon then
-        sees the aircraft's motion to come. A no-op for ``mpc``."""
+        read from its arrays, or any sequence of samples in time order) before its first
+        sample: its horizon then sees the aircraft's motion to come. A no-op for ``mpc``."""
         if not self.needs_flight:
             return
-        samples = list(trace)
-        if not samples:
-            raise InputError("cueing mpc-preview: the flight has no samples")
-        t = np.array([float(s.t_s) for s in samples])
-        if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0.0):
-            raise InputError("cueing mpc-preview: the flight's times (t_s) must be finite and "
-                             "increasing")
-        w = np.array([self._omega_a(s) for s in samples])
-        f = np.array([self._sf_I(s) for s in samples])
+        if isinstance(trace, FlightTrace):
+            # Its arrays (checked finite and increasing by the trace), not one sample object
+            # per row: a live run's recording of an hour is 360 000 of them.
+            t = np.asarray(trace.t_s, dtype=float)
+            w = np.asarray(trace.omega_body_rad_s, dtype=float) @ P.T
+            fb = trace.specific_force_body_m_s2
+            if fb is None:  # unaccelerated flight, R_nb^T (0, 0, -g) per sample
+                fb = -self.params.gravity_m_s2 * np.asarray(trace.R_nb, dtype=float)[:, 2, :]
+            f = np.asarray(fb, dtype=float) @ P.T
+        else:
+            samples = list(trace)
+            if not samples:
+                raise InputError("cueing mpc-preview: the flight has no samples")
+            t = np.array([float(s.t_s) for s in samples])
+            if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0.0):
+                raise InputError("cueing mpc-preview: the flight's times (t_s) must be finite "
+                                 "and increasing")
+            w = np.array([self._omega_a(s) for s in samples])
+            f = np.array([self._sf_I(s) for s in samples])
         self._ahead = _FlightAhead(t, w, f, smoothing_s=self.params.preview_force_smoothing_s)
 
     def _omega_a(self, sample: Any) -> np.ndarray:
