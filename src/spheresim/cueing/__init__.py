@@ -27,6 +27,7 @@ Parameters come from ``defaults.toml`` and a user file, via :func:`load_cueing_p
 The samples are any objects with the attributes of ``spheresim.sources.FlightSample``.
 """
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from .params import (
@@ -74,32 +75,73 @@ def __getattr__(name: str) -> Any:
     return value
 
 
+@dataclass(frozen=True)
+class CueingInfo:
+    """One cueing mode of :data:`CUEING_REGISTRY`.
+
+    Attributes
+    ----------
+    name : str
+        The name users type (``--cueing NAME``).
+    block : str
+        ``".module:Class"`` of its block in this package (imported on first use), built as
+        ``Class(params, **options)``, with ``limits=`` too if :attr:`limits`.
+    params : str
+        The section of the cueing parameters (``defaults.toml``) it reads.
+    limits : bool
+        Whether the block takes the machine's limits (``AxisLimits``) and keeps within them.
+    options : tuple of (str, value)
+        Further keyword arguments of the block.
+    offline_only : str
+        Why it cannot fly in the real-time loop ("": it can).
+    needs_flight : str
+        Why it needs the whole flight before its first sample (:func:`give_flight`; "": it
+        does not). The real-time loop flies such a mode only from a source that knows its
+        flight (:func:`known_flight`).
+    """
+
+    name: str
+    block: str
+    params: str
+    limits: bool = True
+    options: tuple[tuple[str, Any], ...] = ()
+    offline_only: str = ""
+    needs_flight: str = ""
+
+
+#: Every cueing mode, in the order the command line lists them; the first is the default.
+CUEING_REGISTRY: dict[str, CueingInfo] = {c.name: c for c in (
+    CueingInfo("perceptual", ".perceptual:PerceptualCueing", "perceptual"),
+    CueingInfo("attitude", ".attitude:AttitudeCueing", "attitude", limits=False),
+    CueingInfo("specific-force", ".washout:SpecificForceCueing", "specific_force",
+               limits=False),
+    CueingInfo("mpc", ".mpc:MpcCueing", "mpc"),
+    # Offline it always has the flight; live, a recording or a scripted maneuver played back
+    # (csv:, jsbsim:) has it, and a live simulator, which does not send its future, has not.
+    CueingInfo("mpc-preview", ".mpc:MpcCueing", "mpc", options=(("preview", True),),
+               needs_flight="it needs the flight's future, which a recording or a maneuver "
+                            "played back (csv:, jsbsim:) knows and a live simulator "
+                            "(fgnative://, xplane://) does not send"),
+    # It designs its gains once per sample period (a Riccati design, ~0.5 s here) at the
+    # first sample of each new period: live, the front half would stall (a hold, then the
+    # watchdog's park).
+    CueingInfo("optimal", ".optimal:OptimalCueing", "optimal",
+               offline_only="it designs its gains at the first sample of each new sample "
+                            "period (~0.5 s each), which would stall a live flight"),
+)}
 #: The cueing modes (``--cueing``); the first is the default.
-CUEING_MODES: tuple[str, ...] = ("perceptual", "attitude", "specific-force", "mpc",
-                                   "mpc-preview", "optimal")
+CUEING_MODES: tuple[str, ...] = tuple(CUEING_REGISTRY)
 #: The default cueing mode (flight training).
 DEFAULT_CUEING: str = CUEING_MODES[0]
 #: Why a mode cannot fly in the real-time loop (``spheresim run``): offline only (fly, the
-#: batch, the benchmarks). The optimal mode designs its gains once per sample period (a
-#: Riccati design, ~0.5 s here) at the first sample of each new period, which in a live
-#: flight would stall the front half (a hold, then the watchdog's park).
-OFFLINE_ONLY: dict[str, str] = {
-    "optimal": "it designs its gains at the first sample of each new sample period (~0.5 s "
-               "each), which would stall a live flight",
-}
+#: batch, the benchmarks).
+OFFLINE_ONLY: dict[str, str] = {n: c.offline_only for n, c in CUEING_REGISTRY.items()
+                                if c.offline_only}
 #: Modes that need the whole flight before its first sample (:func:`give_flight`), and why.
-#: Offline they always have it; the real-time loop flies them only from a source that knows
-#: its flight (:func:`known_flight`: a recording or a scripted maneuver played back, ``csv:``
-#: and ``jsbsim:``), never from a live simulator, which does not send its future.
-NEEDS_FLIGHT: dict[str, str] = {
-    "mpc-preview": "it needs the flight's future, which a recording or a maneuver played back "
-                   "(csv:, jsbsim:) knows and a live simulator (fgnative://, xplane://) does "
-                   "not send",
-}
+NEEDS_FLIGHT: dict[str, str] = {n: c.needs_flight for n, c in CUEING_REGISTRY.items()
+                                if c.needs_flight}
 #: The section of the cueing parameters (``defaults.toml``) each mode reads.
-PARAMS_SECTION: dict[str, str] = {"perceptual": "perceptual", "attitude": "attitude",
-                                  "specific-force": "specific_force", "mpc": "mpc",
-                                  "mpc-preview": "mpc", "optimal": "optimal"}
+PARAMS_SECTION: dict[str, str] = {n: c.params for n, c in CUEING_REGISTRY.items()}
 #: The modes the real-time loop flies (``spheresim run --cueing``).
 LIVE_CUEING_MODES: tuple[str, ...] = tuple(m for m in CUEING_MODES if m not in OFFLINE_ONLY)
 
@@ -108,32 +150,26 @@ def make_cueing(mode: str, params_path=None, *, limits=None):
     """The cueing block of ``mode`` (one of :data:`CUEING_MODES`) with the parameters of
     ``params_path`` (a TOML file, or a :class:`CueingParams`; None: the defaults).
 
-    ``limits`` (:class:`~spheresim.control.shaping.AxisLimits` of the machine) is used by the
-    perceptual, mpc and optimal modes to keep the cockpit's motion within the rings' rate and
-    acceleration limits; without them those modes leave the limits to the reference shaper.
+    ``limits`` (:class:`~spheresim.control.shaping.AxisLimits` of the machine) is given to the
+    modes that take it (:attr:`CueingInfo.limits`: perceptual, mpc, mpc-preview, optimal) to
+    keep the cockpit's motion within the rings' rate and acceleration limits; without them
+    those modes leave the limits to the reference shaper.
     """
-    from ..errors import InputError
-    from .attitude import AttitudeCueing
-    from .mpc import MpcCueing
-    from .optimal import OptimalCueing
-    from .perceptual import PerceptualCueing
-    from .washout import SpecificForceCueing
+    import importlib
 
+    from ..errors import InputError
+
+    info = CUEING_REGISTRY.get(mode)
+    if info is None:
+        raise InputError(f"cueing {mode!r} is unknown; expected one of "
+                         f"{', '.join(CUEING_MODES)}")
     params = params_path if isinstance(params_path, CueingParams) \
         else load_cueing_params(params_path)
-    if mode == "perceptual":
-        return PerceptualCueing(params, limits=limits)
-    if mode == "attitude":
-        return AttitudeCueing(params)
-    if mode == "specific-force":
-        return SpecificForceCueing(params)
-    if mode == "mpc":
-        return MpcCueing(params, limits=limits)
-    if mode == "mpc-preview":
-        return MpcCueing(params, limits=limits, preview=True)
-    if mode == "optimal":
-        return OptimalCueing(params, limits=limits)
-    raise InputError(f"cueing {mode!r} is unknown; expected one of {', '.join(CUEING_MODES)}")
+    module, _, cls = info.block.partition(":")
+    kwargs = dict(info.options)
+    if info.limits:
+        kwargs["limits"] = limits
+    return getattr(importlib.import_module(module, __name__), cls)(params, **kwargs)
 
 
 def known_flight(source: Any) -> Any:
@@ -158,6 +194,8 @@ def give_flight(block: Any, trace: Any) -> None:
 
 __all__ = [
     "CUEING_MODES",
+    "CUEING_REGISTRY",
+    "CueingInfo",
     "LIVE_CUEING_MODES",
     "NEEDS_FLIGHT",
     "OFFLINE_ONLY",
