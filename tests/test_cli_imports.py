@@ -24,3 +24,20 @@ def test_the_blocks_load_on_first_use():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=120, check=True).stdout.split()
     assert out == ["spheresim.cueing.perceptual", "True"]
+
+
+def test_the_real_time_loop_imports_no_gain_design_library():
+    # python-control (and the matplotlib it loads) is imported where a gain is designed, not
+    # by the loop: it took 2 s of every `run` start before the first motion, with the default
+    # computed-torque controller designing no gain. It is still what designs them.
+    code = ("import json, sys; import spheresim.runtime.loop; "
+            "print(json.dumps([m for m in ('control', 'matplotlib') if m in sys.modules]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True).stdout
+    assert json.loads(out.strip().splitlines()[-1]) == []
+    code = ("import sys; from spheresim.control.design import design_lqr; "
+            "from spheresim.model.machine import load_machine; "
+            "design_lqr(load_machine('thesis')); print('control' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True).stdout.split()
+    assert out[-1] == "True"

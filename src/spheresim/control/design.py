@@ -1,6 +1,8 @@
 """Gain design per axis: pole placement from specifications (thesis Eq. 5.30-5.40), LQR
 (Eq. 5.41-5.44) and LQR with integral action (LQI). python-control does the numerics
-(``place``, ``lqr``); these functions turn specifications into its arguments.
+(``place``, ``lqr``); these functions turn specifications into its arguments. It is imported
+where a gain is designed, not with the module: with the matplotlib it loads it took 2 s of
+every ``run`` and ``fly`` start (measured), most of which design none (computed torque).
 """
 
 from __future__ import annotations
@@ -8,7 +10,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import control as ct
 import numpy as np
 
 from ..errors import InputError
@@ -94,6 +95,8 @@ def _closed_loop_poles(a: np.ndarray, b: np.ndarray, k: np.ndarray) -> np.ndarra
 def _axis_matrices(machine: Machine, dt_s: float | None):
     """Per-axis (A, B) in continuous time, or their exact zero-order-hold discretisation at the
     controller period ``dt_s`` (s) for a digital design."""
+    import control as ct  # (where used: module docstring)
+
     for axis, sys in axis_models(machine).items():
         if dt_s is None:
             yield axis, sys.A, sys.B
@@ -111,6 +114,8 @@ def design_pole_placement(machine: Machine, spec: PoleSpec = PoleSpec(), *,
     whose electrical time constant ``L/R`` is near the period, such as the as-built one).
     ``poles`` are then the continuous equivalents ``log(z) / dt``.
     """
+    import control as ct
+
     poles = spec_poles(spec)
     if dt_s is not None:
         poles = np.exp(poles * dt_s)
@@ -136,6 +141,8 @@ def _weights(q_diag, r: float, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _lqr(a, b, q, rr, dt_s):
     """Continuous LQR, or discrete LQR of the sampled cost (weights times the period)."""
+    import control as ct
+
     if dt_s is None:
         k, _, e = ct.lqr(a, b, q, rr)
         return np.asarray(k).ravel(), np.asarray(e)

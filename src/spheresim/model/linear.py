@@ -17,10 +17,12 @@ is its current loop's lag, ``[0, 0, -1/tau_i]`` and ``B = [0, 0, 1/tau_i]^T``
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import control as ct
 import numpy as np
 
+if TYPE_CHECKING:
+    import control as ct
 from .actuators import linear_current_row
 from .dynamics import gravity_torques
 from .machine import AXES, Machine
@@ -60,6 +62,8 @@ def axis_state_space(machine: Machine, axis: str) -> ct.StateSpace:
     )
     bm = np.array([[0.0], [0.0], [b_u]])
     unit = m.command_units[j]
+    import control as ct  # (where used: spheresim.control.design's docstring)
+
     return ct.ss(a, bm, [[1.0, 0.0, 0.0]], [[0.0]], name=f"{axis}_axis",
                  states=["angle", "rate", "current"],
                  inputs=["voltage" if unit == "V" else "current_demand"],
@@ -87,6 +91,8 @@ class Controllability:
 
 def controllability(sys: ct.StateSpace) -> Controllability:
     """Controllability matrix (python-control ``ctrb``) and its rank."""
+    import control as ct
+
     mat = ct.ctrb(sys.A, sys.B)
     return Controllability(matrix=np.asarray(mat), rank=int(np.linalg.matrix_rank(mat)),
                            n_states=sys.nstates)
@@ -108,5 +114,7 @@ def linearize(plant: Plant, x0: np.ndarray | None = None, u0: np.ndarray | None 
         du = np.zeros(3)
         du[k] = step
         b[:, k] = (plant.derivatives(x0, u0 + du) - plant.derivatives(x0, u0 - du)) / (2 * step)
+    import control as ct
+
     return ct.ss(a, b, np.eye(9), np.zeros((9, 3)), states=list(STATE_NAMES),
                  inputs=list(INPUT_NAMES), outputs=list(STATE_NAMES))
