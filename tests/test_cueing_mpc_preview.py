@@ -41,7 +41,8 @@ from spheresim.sources.base import FlightSample, FlightTrace
 DT = 0.01
 flight = functools.partial(cue_samples.flight, dt=DT)
 P = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # body -> cockpit (DESIGN.md)
-LIMITS = AxisLimits.from_machine(load_machine("as-built"))
+MACHINE = load_machine("as-built")
+LIMITS = AxisLimits.from_machine(MACHINE)
 
 
 def _run(mode, samples):
@@ -195,6 +196,34 @@ def test_a_recording_played_back_live_is_cued_with_its_future():
         u = felt_gravity_directions(rows[-1, fr.R_Q:fr.R_Q + 3])
         tilts[mode] = math.degrees(angle(u, np.array([0.0, -1.0, 0.0])))
     assert tilts["mpc"] < 0.1 and tilts["mpc-preview"] > 1.0
+
+
+def test_the_real_time_loop_flies_a_recording_with_its_future():
+    # The whole loop (fake clock, simulated machine, its warm-ups and worker-free front half):
+    # the paced recording of the surge ends parked with every sample flown, and the machine
+    # itself, not only the cue target, has tilted towards the surge before it comes (source
+    # time 2.9 s) with mpc-preview, and not with mpc.
+    from spheresim.runtime import FakeClock, RealTimeLoop
+
+    samples = _surge(n=320)
+    tr = FlightTrace(t_s=np.array([x.t_s for x in samples]),
+                     R_nb=np.array([x.R_nb for x in samples]),
+                     euler_rad=np.array([x.euler_rad for x in samples]),
+                     omega_body_rad_s=np.array([x.omega_body_rad_s for x in samples]),
+                     specific_force_body_m_s2=np.array([x.specific_force_body_m_s2
+                                                        for x in samples]))
+    tilt = {}
+    for mode in ("mpc", "mpc-preview"):
+        loop = RealTimeLoop(PacedTraceSource(tr), MACHINE, clock=FakeClock(1e-3), cueing=mode,
+                            keyboard=False, record=True)
+        rep = loop.run(3.2)
+        assert rep.final_state == "parked"
+        assert rep.packets["accepted"] >= 300
+        h = loop.history()
+        k = int(np.argmin(np.abs(h["source_t_s"] - 2.9)))
+        q = np.array([h["theta_rad"][k], h["psi_rad"][k], h["phi_rad"][k]])
+        tilt[mode] = math.degrees(angle(felt_gravity_directions(q), np.array([0.0, -1.0, 0.0])))
+    assert tilt["mpc"] < 0.2 and tilt["mpc-preview"] > 1.0, tilt
 
 
 @settings(max_examples=25, deadline=None)
