@@ -207,7 +207,9 @@ class RealTimeLoop:
         Default: a :class:`~.drives.SimDrive` of the machine at rest at home.
     cueing : str
         A live cueing mode (:data:`spheresim.cueing.LIVE_CUEING_MODES`); default the project's
-        default (:data:`~spheresim.cueing.DEFAULT_CUEING`, as ``spheresim run``).
+        default (:data:`~spheresim.cueing.DEFAULT_CUEING`, as ``spheresim run``). A mode that
+        needs the flight (:data:`~spheresim.cueing.NEEDS_FLIGHT`) only from a source that
+        knows it (:func:`~spheresim.cueing.known_flight`: a recording played back).
     controller : str
         One of :data:`spheresim.control.factory.CONTROLLERS`.
     rate_hz : float
