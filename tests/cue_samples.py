@@ -48,10 +48,15 @@ def angle(a: np.ndarray, b: np.ndarray) -> float:
     return math.atan2(float(np.linalg.norm(np.cross(a, b))), float(a @ b))
 
 
-def quality(samples, out, *, head=(0.0, -0.65, 0.0)):
+def quality(samples, out, *, head=None):
     """The cue-quality metric of a block's targets ``out`` over ``samples`` (the cockpit where
-    the targets ask, on time; the pilot's head ``head`` m from the centre, inner frame)."""
+    the targets ask, on time; the pilot's head ``head`` m from the centre, inner frame; None:
+    the as-built machine's)."""
+    from spheresim.model.machine import load_machine
     from spheresim.perception.metrics import cockpit_specific_force_I, cue_quality
+
+    if head is None:
+        head = load_machine("as-built").head_offset
 
     P = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # body -> cockpit
     t = np.array([s.t_s for s in samples])

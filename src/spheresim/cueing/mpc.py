@@ -393,7 +393,8 @@ class MpcCueing:
     preview : bool, keyword-only
         ``mpc-preview``: the aircraft's motion over the horizon is the flight's own, known in
         advance (:meth:`know_flight`, before the first sample), instead of the current
-        sample's held. Offline only: a live source does not send its future.
+        sample's held. Offline, or live from a recording played back; a live simulator
+        does not send its future (``cueing.NEEDS_FLIGHT``).
 
     Attributes
     ----------
