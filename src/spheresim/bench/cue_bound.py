@@ -328,44 +328,16 @@ def frontier(t_s: np.ndarray, omega_a_I: np.ndarray, sf_a_I: np.ndarray, *,
 
 
 def _plot(results: dict, measured: dict, path: Path) -> None:
-    import matplotlib
+    from ..report.cue_quality_figures import ratio_planes
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    n = len(results)
-    cols = 4
-    rows = (n + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.0 * rows), squeeze=False)
-    for ax, (name, b) in zip(axes.ravel(), results.items()):
-        r = [p.rotation_ratio for p in b.points]
-        s = [p.sf_direction_ratio for p in b.points]
-        # r <= 0.9, s <= 0.9 and r + s <= 1.2
-        c, m2 = GOAL_CHANNEL, 2 * GOAL_MEAN
-        ax.fill([0, c, c, m2 - c, 0], [0, 0, m2 - c, c, c], color="tab:green", alpha=0.2,
-                label="goals")
-        ax.plot(r, s, "o-", ms=3, label="best any cueing (linearised)")
-        if name in measured:
-            ax.plot(*measured[name], "r*", ms=10, label="perceptual (cue target)")
-        ax.plot(1, 1, "ks", ms=5, label="still cockpit")
-        ax.set_xlim(0, 1.1)
-        ax.set_ylim(0, 1.1)
-        ax.set_title(f"{name}\n(force p90 {b.sf_from_seat_p90_deg:.0f} deg from seat)",
-                     fontsize=8)
-        ax.set_xlabel("rotation ratio", fontsize=8)
-        ax.set_ylabel("force-direction ratio", fontsize=8)
-        ax.tick_params(labelsize=7)
-    for ax in axes.ravel()[n:]:
-        ax.axis("off")
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    spare = axes.ravel()[n] if n < axes.size else None
-    if spare is not None:  # in the empty panel, where it hides no curve
-        spare.legend(handles, labels, fontsize=8, loc="center")
-    else:
-        axes[0, 0].legend(fontsize=6, loc="upper right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    label = "perceptual: cue target, on time"
+    ratio_planes({name: {"modes": {label: measured[name]} if name in measured else {},
+                         "frontier": [(p.rotation_ratio, p.sf_direction_ratio)
+                                      for p in b.points],
+                         "title": f"{name}\n(force p90 {b.sf_from_seat_p90_deg:.0f} deg "
+                                  "from seat)"}
+                  for name, b in results.items()},
+                 path, goal_mean=GOAL_MEAN, goal_channel=GOAL_CHANNEL, default_mode=label)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -25,6 +25,10 @@ give them over all flights, with the machine's load (on a shared machine the wal
 is other processes' time). The goal of the
 model-predictive mode is a p99 of at most 5 ms, the budget of a 100 Hz sample with room for the
 rest of the front end.
+
+Written to ``--out DIR``: ``cue_quality.md`` (the tables), ``cue_quality.json`` (the rows) and
+``cue_quality.png`` (:func:`plot_rows`: each flight's modes in the plane of the two ratios,
+against the goals and, with ``--bound`` a ``cue_bound.json``, the bound's frontier).
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["cueing_step_times", "main", "record_csv", "run_flight"]
+__all__ = ["cueing_step_times", "main", "plot_rows", "record_csv", "run_flight"]
 
 _P = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 #: The goals of the cueing issue (docs/fly.md).
@@ -188,7 +192,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="folder of other aircraft's maneuver TOML files")
     ap.add_argument("--only", help="comma-separated flight names to run (default all)")
     ap.add_argument("--out", default="cue_quality_out", help="folder for CSVs and results")
+    ap.add_argument("--bound", help="a cue_bound.json (benchmarks/cue_bound.py --out) whose "
+                    "frontiers the ratio plot draws beside the modes")
     args = ap.parse_args(argv)
+    bound = _read_bound(ap, args.bound)
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     for m in modes:
         if m not in CUEING_MODES:
@@ -242,4 +249,37 @@ def main(argv: list[str] | None = None) -> int:
     (out / "cue_quality.md").write_text(md + "\n")
     (out / "cue_quality.json").write_text(json.dumps({"rows": rows},
                                                      indent=2))
+    plot_rows(rows, out / "cue_quality.png", bound=bound)
+    print(f"wrote {out / 'cue_quality.md'}, {out / 'cue_quality.json'} and "
+          f"{out / 'cue_quality.png'}")
     return 0
+
+
+def _read_bound(ap: argparse.ArgumentParser, path: str | None) -> dict | None:
+    """The frontiers of a ``cue_bound.json`` (flight -> its points), or None; a file that is
+    not one is the parser's one-line error."""
+    if path is None:
+        return None
+    try:
+        data = json.loads(Path(path).read_text())
+        return {name: [(p["rotation_ratio"], p["sf_direction_ratio"]) for p in b["points"]]
+                for name, b in data.items()}
+    except (OSError, ValueError, TypeError, KeyError, AttributeError) as e:
+        ap.error(f"--bound: {path!r} is not a cue_bound.json of benchmarks/cue_bound.py "
+                 f"({type(e).__name__}: {e})")
+
+
+def plot_rows(rows: list[dict], path: Path, *, bound: dict | None = None) -> Path:
+    """The ratio plane (:func:`spheresim.report.cue_quality_figures.ratio_planes`) of the
+    benchmark's rows, one panel per flight, with the bound's frontier where ``bound`` (flight
+    name without its source prefix -> points) has the flight."""
+    from ..cueing import DEFAULT_CUEING
+    from ..report.cue_quality_figures import ratio_planes
+
+    flights: dict[str, dict] = {}
+    for r in rows:
+        name = r["flight"].split(":", 1)[-1]
+        f = flights.setdefault(name, {"modes": {}, "frontier": (bound or {}).get(name)})
+        f["modes"][r["mode"]] = (r["angular_velocity_ratio"], r["sf_direction_ratio"])
+    return ratio_planes(flights, path, goal_mean=GOAL_MEAN, goal_channel=GOAL_CHANNEL,
+                        default_mode=DEFAULT_CUEING)
