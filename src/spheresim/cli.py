@@ -127,7 +127,9 @@ def _cmd_pendulum(args) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title="elastic pendulum (thesis Section 4.2.1): extrema of the 10 s run")
+    duration_s = float(res.t_s[-1] - res.t_s[0])
+    table = Table(title=f"elastic pendulum (thesis Section 4.2.1): extrema of the "
+                        f"{duration_s:g} s run")
     table.add_column("quantity")
     table.add_column("value", justify="right")
     for key, val in ext.items():

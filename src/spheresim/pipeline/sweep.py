@@ -13,7 +13,8 @@ all cores), or on a Dask cluster (``--scheduler ADDRESS``, a ``dask.distributed`
 work is cut into the same chunks either way and every computation is deterministic, so the
 results are the same. ``benchmarks/sweep_gear_ratio.toml`` is an example.
 
-Config keys (every section but ``[base]`` is optional)::
+Config keys (every section is optional; ``[base]``'s defaults: as-built, computed-torque,
+1e-3 s, attitude, 16)::
 
     [base]       machine (preset or path), controller, dt_s, cueing (a cueing mode, default
                  'attitude'), chunk_size (designs per task)
