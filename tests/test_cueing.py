@@ -1,6 +1,6 @@
 """Tests of the motion cueing (attitude mode, specific-force washout, parameters).
 
-Known answers from synthetic motions written out here: the frame map of DESIGN.md
+Known answers from synthetic motions written out here: the frame map of docs/conventions.md
 (``R_BI = Rx(pitch) Rz(roll)`` at heading zero), closed-form filter responses, the tilt
 ``atan(a / g)`` of a sustained acceleration, an upright cockpit in a coordinated turn. The
 samples are plain objects with the attributes of a FlightSample (the sources are not needed).
@@ -106,7 +106,7 @@ def test_frame_map_and_felt_gravity_helpers():
     np.testing.assert_allclose(felt_gravity_direction_I(np.eye(3)), [0.0, -1.0, 0.0])
     level = Sample(0.0, np.eye(3), np.zeros(3), np.zeros(3), np.array([0.0, 0.0, -9.81]))
     np.testing.assert_allclose(aircraft_specific_force_direction_I(level), [0.0, -1.0, 0.0])
-    # DESIGN.md: heading zero maps exactly to Rx(pitch) Rz(roll).
+    # docs/conventions.md: heading zero maps exactly to Rx(pitch) Rz(roll).
     np.testing.assert_allclose(aircraft_orientation_BI(r_nb(0.3, -0.2, 0.0)),
                                rot_x(-0.2) @ rot_z(0.3), atol=1e-15)
     with pytest.raises(InputError, match="--cueing attitude"):

@@ -38,7 +38,8 @@ from spheresim.perception.vestibular import ROTATION_THRESHOLD_RAD_S, canal_mode
 DT = 0.01
 flight = functools.partial(cue_samples.flight, dt=DT)
 run = functools.partial(cue_samples.run, dt=DT)
-P = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # body -> cockpit (DESIGN.md)
+# body -> cockpit (docs/conventions.md)
+P = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 LIMITS = AxisLimits.from_machine(load_machine("as-built"))
 
 

@@ -40,7 +40,8 @@ from spheresim.sources.base import FlightSample, FlightTrace
 
 DT = 0.01
 flight = functools.partial(cue_samples.flight, dt=DT)
-P = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # body -> cockpit (DESIGN.md)
+# body -> cockpit (docs/conventions.md)
+P = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 MACHINE = load_machine("as-built")
 LIMITS = AxisLimits.from_machine(MACHINE)
 

@@ -49,7 +49,7 @@ def test_aileron_roll_turns_the_inner_ring_whole_revolutions(flown):
 
 def test_attitude_cueing_reproduces_tilt_of_the_aircraft(flown):
     # The felt 'up' equals the aircraft's 'up' in cockpit axes (independent of the joint angles:
-    # computed from JSBSim's attitude through the DESIGN.md axis map).
+    # computed from JSBSim's attitude through the docs/conventions.md axis map).
     r = flown["barrel-roll"]
     err = np.degrees(np.arccos(np.clip(np.sum(r.felt_gravity_I() * r.aircraft_gravity_I(), 1),
                                        -1, 1)))
@@ -65,7 +65,8 @@ def _write_csv(path, t, roll, pitch, heading):
 
 
 def test_csv_roll_at_heading_zero_is_the_inner_ring_alone(tmp_path, machine):
-    # DESIGN.md: at heading zero R_BI = Rx(pitch) Rz(roll): a pure roll turns only the inner ring.
+    # docs/conventions.md: at heading zero R_BI = Rx(pitch) Rz(roll): a pure roll turns only
+    # the inner ring.
     t = np.arange(0, 6.0, 0.01)
     roll = np.degrees(np.minimum(t, 4.0) * np.radians(90))  # 90 deg/s for 4 s: a full turn
     _write_csv(tmp_path / "roll.csv", t, roll, 0 * t + 5.0, 0 * t)

@@ -338,7 +338,7 @@ def test_floor_counts_its_ticks():
 def test_euler_defect_against_scipy_3_2_1(roll, pitch, heading):
     from scipy.spatial.transform import Rotation
 
-    # Body to navigation frame, heading-pitch-roll about z, y', x'' (docs/DESIGN.md).
+    # Body to navigation frame, heading-pitch-roll about z, y', x'' (docs/conventions.md).
     R = Rotation.from_euler("ZYX", [heading, pitch, roll]).as_matrix()
     eul = np.array([roll, pitch, heading])
     assert rtcore.euler_defect(R, eul) < 1e-12

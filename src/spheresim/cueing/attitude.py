@@ -1,6 +1,6 @@
 """Attitude-mode motion cueing, the frame map aircraft -> machine, and shared cueing pieces.
 
-Frames (DESIGN.md): aircraft body axes map to the cockpit (inner) frame by the cyclic
+Frames (docs/conventions.md): aircraft body axes map to the cockpit (inner) frame by the cyclic
 permutation ``x_I = y_body, y_I = z_body, z_I = x_body``, ``v_I = P v_body``; the base frame is
 the earth (NED) frame under the same map (``x_B = east, y_B = down, z_B = north``). The
 aircraft's orientation in machine frames is therefore ``R_a = P R_nb P^T`` and, with Euler 3-2-1

@@ -1,7 +1,7 @@
 """Inverse kinematics of the three nested rings: cockpit orientation to continuous joint angles.
 
-The cockpit orientation is ``R_BI = Rx(theta) @ Ry(psi) @ Rz(phi)`` (DESIGN.md). Writing out the
-product gives
+The cockpit orientation is ``R_BI = Rx(theta) @ Ry(psi) @ Rz(phi)`` (docs/conventions.md).
+Writing out the product gives
 
     R[0, 2] = sin(psi)
     R[0, 0] =  cos(psi) cos(phi),   R[0, 1] = -cos(psi) sin(phi)

@@ -1,4 +1,4 @@
-"""Forward kinematics of the three nested rings (thesis Section 4.1, conventions of DESIGN.md).
+"""Forward kinematics of the three nested rings (thesis Section 4.1; docs/conventions.md).
 
 Joint angles ``q = (theta, psi, phi)`` (rad): the outer ring turns about base x, the middle about
 outer y, the inner about middle z; positive angles are right-hand rotations. Matrices map child

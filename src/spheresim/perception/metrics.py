@@ -5,10 +5,10 @@ Both pilots' head motion goes through the same vestibular model
 metric, per channel:
 
 Rotation (``angular_velocity``, deg/s)
-    Perceived angular velocities in cockpit axes (DESIGN.md: the aircraft's body rates under the
-    body-to-cockpit map; the cockpit's own rates). Per sample the difference, each axis reduced
-    by its perception threshold (a dead zone: a difference below threshold is not felt), its
-    norm; over the flight the RMS.
+    Perceived angular velocities in cockpit axes (docs/conventions.md: the aircraft's body
+    rates under the body-to-cockpit map; the cockpit's own rates). Per sample the difference,
+    each axis reduced by its perception threshold (a dead zone: a difference below threshold
+    is not felt), its norm; over the flight the RMS.
 Specific-force direction (``specific_force_direction``, deg)
     Perceived specific forces in cockpit axes (direction: the otolith filter of the force's
     direction; size: of the force, :func:`~.vestibular.perceived_force_direction`, which says
@@ -69,7 +69,7 @@ __all__ = [
     "still_cockpit",
 ]
 
-#: Body axes to cockpit axes (DESIGN.md: x_I = y_b, y_I = z_b, z_I = x_b).
+#: Body axes to cockpit axes (docs/conventions.md: x_I = y_b, y_I = z_b, z_I = x_b).
 _P = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 
 

@@ -3,8 +3,8 @@
 The model is the one of Telban and Cardullo [1], chapter 3 ("Human motion perception"), used by
 them to design and judge motion-cueing algorithms; its otolith part is Young and Meiry's [2].
 Inputs and outputs are in the pilot's head axes; the pilot's head is fixed in the cockpit, so
-these are the cockpit (inner-frame) axes of DESIGN.md: x right (pitch axis), y down (yaw axis),
-z forward (roll axis).
+these are the cockpit (inner-frame) axes of docs/conventions.md: x right (pitch axis), y down
+(yaw axis), z forward (roll axis).
 
 Semicircular canals (angular velocity -> perceived angular velocity), per axis::
 

@@ -68,7 +68,8 @@ _AXIS_KEYS = ("rms_tracking_error_deg", "max_tracking_error_deg", "net_rotation_
               "peak_voltage_V", "peak_current_demand_A")
 
 
-# Permutation of DESIGN.md: cockpit axes from aircraft body axes (x_I = y_b, y_I = z_b, z_I = x_b).
+# Permutation of docs/conventions.md: cockpit axes from aircraft body axes
+# (x_I = y_b, y_I = z_b, z_I = x_b).
 _P = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 
 

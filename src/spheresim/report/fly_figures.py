@@ -129,7 +129,7 @@ def _euler_of(R_nb: np.ndarray) -> np.ndarray:
 
 def cockpit_R_nb(res) -> np.ndarray:
     """The cockpit's orientation read as an aircraft attitude (body-to-NED, (N, 3, 3)): the
-    inverse of DESIGN.md's map, ``P^T R_BI P``."""
+    inverse of docs/conventions.md's map, ``P^T R_BI P``."""
     from ..cueing.attitude import P
 
     return np.einsum("ji,njk,kl->nil", P, res.cockpit_R_BI(), P)
@@ -267,8 +267,8 @@ def animate(res, path: Path, *, fps: int = 10, max_frames: int = 250) -> Path:
 
     Left: the rings in the machine's frame seen from the side (up is up), each ring's colour in
     the legend, the pilot's seat and facing direction in the inner ring. Right: the aircraft in
-    north-east-up axes (fin red, on its top side). Both views share the mapping of DESIGN.md
-    (base x = east, base z = north), so a nose-up pitch looks the same in both.
+    north-east-up axes (fin red, on its top side). Both views share the mapping of
+    docs/conventions.md (base x = east, base z = north), so a nose-up pitch looks the same in both.
     """
     from PIL import Image
 

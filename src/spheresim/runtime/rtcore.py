@@ -288,7 +288,7 @@ def all_finite(a: np.ndarray) -> bool:
 @nb.njit(cache=True)
 def euler_defect(R: np.ndarray, euler_rad: np.ndarray) -> float:
     """The largest difference between ``R`` (3, 3) and the rotation of the Euler angles
-    ``(roll, pitch, heading)`` (rad) in the aerospace 3-2-1 sequence (docs/DESIGN.md)."""
+    ``(roll, pitch, heading)`` (rad) in the aerospace 3-2-1 sequence (docs/conventions.md)."""
     cf, sf = math.cos(euler_rad[0]), math.sin(euler_rad[0])
     ct, st = math.cos(euler_rad[1]), math.sin(euler_rad[1])
     cp, sp = math.cos(euler_rad[2]), math.sin(euler_rad[2])

@@ -4,9 +4,9 @@ A *flight source* produces the aircraft motion that drives the motion-cueing pip
 ordered stream of :class:`FlightSample`. :func:`collect` gathers a whole stream into a
 :class:`FlightTrace` (arrays over the samples), which is what the cueing code consumes.
 
-Conventions (see ``DESIGN.md``): aircraft body axes x forward, y right wing, z down; earth axes
-north-east-down (NED); Euler angles 3-2-1 (heading, then pitch, then roll) as JSBSim reports
-them; SI units and radians throughout.
+Conventions (``docs/conventions.md``): aircraft body axes x forward, y right wing, z down;
+earth axes north-east-down (NED); Euler angles 3-2-1 (heading, then pitch, then roll) as JSBSim
+reports them; SI units and radians throughout.
 
 The Euler 3-2-1 helpers at the end of this module (``euler321_to_R``, ``R_to_euler321``) are
 vectorised over leading axes and are used by the sources; the exponential and logarithm of

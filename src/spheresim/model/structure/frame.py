@@ -42,9 +42,10 @@ __all__ = [
     "ring_frames",
 ]
 
-#: Per ring: (joint axis a, child axis c) as unit vectors of its own frame (DESIGN.md: outer
-#: turns about x and carries the middle's y axis; middle about y carrying the inner's z; inner
-#: about z carrying the payload, whose "down" at home is the inner frame's +y).
+#: Per ring: (joint axis a, child axis c) as unit vectors of its own frame
+#: (docs/conventions.md: outer turns about x and carries the middle's y axis; middle about y
+#: carrying the inner's z; inner about z carrying the payload, whose "down" at home is the
+#: inner frame's +y).
 RING_AXES: dict[str, tuple[np.ndarray, np.ndarray]] = {
     "outer": (np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])),
     "middle": (np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])),
