@@ -40,11 +40,13 @@ class PoleSpec:
     def __post_init__(self) -> None:
         if not 0 < self.overshoot_pct < 100:
             raise InputError(f"overshoot_pct = {self.overshoot_pct}; expected 0 < value < 100")
-        if not self.settling_time_s > 0:
-            raise InputError(f"settling_time_s = {self.settling_time_s}; expected a value > 0")
-        if not self.third_pole_factor >= 1:
+        if not (self.settling_time_s > 0 and math.isfinite(self.settling_time_s)):
+            # (infinite: all poles at the origin, repeated, which no placement gives)
+            raise InputError(f"settling_time_s = {self.settling_time_s}; expected a finite "
+                             "value > 0")
+        if not (self.third_pole_factor >= 1 and math.isfinite(self.third_pole_factor)):
             raise InputError(
-                f"third_pole_factor = {self.third_pole_factor}; expected a value >= 1"
+                f"third_pole_factor = {self.third_pole_factor}; expected a finite value >= 1"
             )
 
     @property

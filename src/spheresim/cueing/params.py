@@ -17,7 +17,7 @@ from typing import Any, TypeVar
 from ..errors import InputError
 
 __all__ = ["AttitudeParams", "CueingParams", "MpcParams", "OptimalParams", "PerceptualParams",
-           "SpecificForceParams", "load_cueing_params"]
+           "SpecificForceParams", "check_override", "load_cueing_params"]
 
 
 @dataclass(frozen=True)
@@ -285,7 +285,7 @@ _RULES: dict[str, dict[str, tuple[str, str]]] = {
     },
     "mpc": {
         "horizon_steps": ("count", "an integer from 1 to 200"),
-        "step_s": ("positive", "a positive number (s)"),
+        "step_s": ("horizon_step", "a positive number (s), at most 10"),
         "rotation_error_scale_deg_s": ("positive", "a positive number (deg/s)"),
         "rotation_quadratic_weight": ("fraction", "a number from 0 to 1"),
         "sf_direction_error_scale_deg": ("positive", "a positive number (deg)"),
@@ -344,9 +344,11 @@ def _check(section: str, key: str, value: Any, where: str) -> float | int:
             raise InputError(f"{where}: key '{full}' = {value!r}; expected {expected}")
         return int(value)
     x = float(value)
-    ok = math.isfinite(x) and (x > 0 if kind == "positive" else x >= 0)
+    ok = math.isfinite(x) and (x > 0 if kind in ("positive", "horizon_step") else x >= 0)
     if kind == "fraction":
         ok = ok and x <= 1.0
+    if kind == "horizon_step":  # (1e300 s passed, and the solver failed on its numbers)
+        ok = ok and x <= 10.0
     if not ok:
         raise InputError(f"{where}: key '{full}' = {value!r}; expected {expected}")
     return x
@@ -354,6 +356,10 @@ def _check(section: str, key: str, value: Any, where: str) -> float | int:
 
 def _merge_checked(base: dict[str, dict[str, Any]], over: dict[str, Any], where: str) -> None:
     for section, table in over.items():
+        if section not in _RULES and not isinstance(table, dict):
+            raise InputError(
+                f"{where}: key '{section}' is outside any section; expected it under one of "
+                f"{', '.join(f'[{s}]' for s in sorted(_RULES))}")
         if section not in _RULES:
             raise InputError(
                 f"{where}: unknown section '[{section}]'; expected one of "
@@ -368,6 +374,12 @@ def _merge_checked(base: dict[str, dict[str, Any]], over: dict[str, Any], where:
                     f"{', '.join(sorted(_RULES[section]))}"
                 )
             base[section][key] = _check(section, key, value, where)
+
+
+def check_override(section: str, key: str, value: Any, where: str) -> None:
+    """Raise InputError (naming ``where``, the key, the value and what was expected) unless
+    ``[section] key = value`` is a cueing parameter a user file may set."""
+    _merge_checked({s: {} for s in _RULES}, {section: {key: value}}, where)
 
 
 def load_cueing_params(path: str | Path | None = None) -> CueingParams:
@@ -393,11 +405,9 @@ def load_cueing_params(path: str | Path | None = None) -> CueingParams:
     _merge_checked(values, _read(text, "cueing defaults"), "cueing defaults")
     if path is not None:
         p = Path(path)
-        try:
-            user = p.read_text("utf-8")
-        except FileNotFoundError:
-            raise InputError(f"cueing config {str(p)!r} does not exist") from None
-        except OSError as exc:
-            raise InputError(f"cueing config {str(p)!r} cannot be read ({exc.strerror})") from None
+        from ..inputs import read_user_text
+
+        user = read_user_text(p, what="cueing config",
+                              expected="a TOML file of cueing parameters (defaults.toml's keys)")
         _merge_checked(values, _read(user, str(p)), str(p))
     return CueingParams(**{s: _CLASSES[s](**values[s]) for s in _RULES})

@@ -395,6 +395,9 @@ def load_machine(spec: str | Path = "as-built") -> Machine:
         message names the key, the value and what was expected.
     """
     text_spec = str(spec)
+    if not text_spec.strip():
+        raise MachineError(f"machine {text_spec!r}: expected a preset "
+                           f"({', '.join(list_presets())}) or the path of a TOML machine file")
     if isinstance(spec, str) and spec in list_presets():
         data = _parse(_preset_text(spec), f"preset {spec}")
         data = _resolve(data, f"preset {spec}", (spec,))
@@ -406,6 +409,8 @@ def load_machine(spec: str | Path = "as-built") -> Machine:
             f"machine {text_spec!r} is neither a preset ({', '.join(list_presets())}) "
             "nor an existing file"
         )
+    if not path.is_file():  # a directory, a fifo (which would block the read), a device
+        raise MachineError(f"{path}: not a regular file; expected a TOML machine description")
     try:
         text = path.read_text("utf-8")
     except OSError as exc:

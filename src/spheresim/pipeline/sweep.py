@@ -129,17 +129,46 @@ def _err(where: str, msg: str) -> InputError:
     return InputError(f"{where}: {msg}")
 
 
-def _check_param(name: str, where: str) -> None:
+def _check_param(name: str, where: str, values: tuple = ()) -> None:
+    """Refuse an unknown parameter, and a cueing parameter's value that the cueing would
+    refuse (a mode that does not exist, a key of no section: both flew as "met" before)."""
     head, _, rest = name.partition(".")
     if head == "machine" and rest:
         return
     if head == "controller" and rest in _CONTROLLER_KEYS:
         return
-    if head == "cueing" and (rest == "mode" or rest.count(".") == 1):
+    if head == "cueing" and rest == "mode":
+        from ..cueing import CUEING_MODES
+
+        for v in values:
+            if v not in CUEING_MODES:
+                raise _err(where, f"{name} = {v!r}; expected one of {', '.join(CUEING_MODES)}")
+        return
+    if head == "cueing" and rest.count(".") == 1:
+        from ..cueing.params import check_override
+
+        section, key = rest.split(".")
+        for v in values:
+            check_override(section, key, v, f"{where} {name!r}")
         return
     raise _err(where, f"parameter {name!r} is unknown; expected 'machine.<key>', "
                       f"'controller.<{'|'.join(sorted(_CONTROLLER_KEYS))}>', 'cueing.mode' or "
                       "'cueing.<section>.<key>'")
+
+
+def _number(value: Any, where: str, expected: str) -> float:
+    """A positive finite number from a config value, or InputError naming it."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+            not (math.isfinite(value) and value > 0):
+        raise InputError(f"{where} = {value!r}; expected {expected}")
+    return float(value)
+
+
+def _integer(value: Any, where: str) -> int:
+    """An integer from a config value, or InputError naming it."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise InputError(f"{where} = {value!r}; expected an integer")
+    return value
 
 
 def _unknown(table: dict, allowed: set, where: str) -> None:
@@ -161,10 +190,10 @@ def load_sweep_config(path: str | Path | None = None, *, text: str | None = None
     if text is None:
         if path is None:
             raise InputError("sweep config: expected a path or the text")
-        try:
-            text = Path(path).read_text("utf-8")
-        except OSError as exc:
-            raise _err(where, f"cannot be read ({exc.strerror})") from None
+        from ..inputs import read_user_text
+
+        text = read_user_text(path, what="sweep config", expected="a TOML sweep config "
+                              "(docs/sweep.md)")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -178,36 +207,50 @@ def load_sweep_config(path: str | Path | None = None, *, text: str | None = None
             if not isinstance(base[k], str):
                 raise _err(where, f"[base] {k} = {base[k]!r}; expected a string")
             kw[k] = base[k]
+    if "cueing" in base:
+        from ..cueing import CUEING_MODES
+
+        if base["cueing"] not in CUEING_MODES:
+            raise _err(where, f"[base] cueing = {base['cueing']!r}; expected one of "
+                              f"{', '.join(CUEING_MODES)}")
     if "dt_s" in base:
-        kw["dt_s"] = float(base["dt_s"])
+        kw["dt_s"] = _number(base["dt_s"], f"{where}: [base] dt_s", "a positive number (s)")
     if "chunk_size" in base:
         if not (isinstance(base["chunk_size"], int) and base["chunk_size"] >= 1):
             raise _err(where, f"[base] chunk_size = {base['chunk_size']!r}; expected int >= 1")
         kw["chunk_size"] = base["chunk_size"]
     grid = {}
     for k, v in data.get("grid", {}).items():
-        _check_param(k, f"{where} [grid]")
         if not isinstance(v, list) or not v:
             raise _err(where, f"[grid] {k!r} = {v!r}; expected a non-empty list of values")
+        _check_param(k, f"{where} [grid]", tuple(v))
         grid[k] = tuple(tuple(x) if isinstance(x, list) else x for x in v)
     kw["grid"] = grid
     rnd = dict(data.get("random", {}))
-    kw["samples"] = int(rnd.pop("n", 0))
-    kw["seed"] = int(rnd.pop("seed", 0))
+    kw["samples"] = _integer(rnd.pop("n", 0), f"{where}: [random] n")
+    kw["seed"] = _integer(rnd.pop("seed", 0), f"{where}: [random] seed")
     # ("uniform"|"log", low, high) or ("choice", values)
     random: dict[str, tuple[Any, ...]] = {}
     for k, v in rnd.items():
-        _check_param(k, f"{where} [random]")
-        if isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v):
+        num = (int, float)
+        if isinstance(v, list) and len(v) == 2 and all(isinstance(x, num) for x in v):
             random[k] = ("uniform", float(v[0]), float(v[1]))
-        elif isinstance(v, dict) and "choices" in v:
+        elif isinstance(v, dict) and isinstance(v.get("choices"), list) and v["choices"]:
             random[k] = ("choice", tuple(v["choices"]))
-        elif isinstance(v, dict) and {"low", "high"} <= set(v):
+        elif isinstance(v, dict) and {"low", "high"} <= set(v) and \
+                all(isinstance(v[x], num) for x in ("low", "high")):
             kind = "log" if v.get("log") else "uniform"
             random[k] = (kind, float(v["low"]), float(v["high"]))
         else:
             raise _err(where, f"[random] {k!r} = {v!r}; expected [low, high], "
                               "{choices = [...]} or {low, high, log = true}")
+        spec = random[k]
+        if spec[0] != "choice" and not (math.isfinite(spec[1]) and math.isfinite(spec[2])
+                                        and spec[1] < spec[2]
+                                        and (spec[0] == "uniform" or spec[1] > 0)):
+            raise _err(where, f"[random] {k!r} = {v!r}; expected finite low < high"
+                              + (" (both > 0 for log)" if spec[0] == "log" else ""))
+        _check_param(k, f"{where} [random]", spec[1] if spec[0] == "choice" else spec[1:3])
     if random and kw["samples"] < 1:
         raise _err(where, "[random] n: expected the number of samples (>= 1)")
     kw["random"] = random
@@ -255,9 +298,11 @@ def load_sweep_config(path: str | Path | None = None, *, text: str | None = None
             kw[name] = conv(opt[k])
     bounds = {}
     for k, v in opt.get("bounds", {}).items():
-        _check_param(k, f"{where} [optimize.bounds]")
-        if not (isinstance(v, list) and len(v) == 2 and v[0] < v[1]):
+        if not (isinstance(v, list) and len(v) == 2
+                and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+                and v[0] < v[1]):
             raise _err(where, f"[optimize.bounds] {k!r} = {v!r}; expected [low, high]")
+        _check_param(k, f"{where} [optimize.bounds]", tuple(v))
         bounds[k] = (float(v[0]), float(v[1]))
     kw["bounds"] = bounds
     return SweepConfig(**kw)

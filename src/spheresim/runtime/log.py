@@ -559,6 +559,13 @@ def read_log(path: str | Path) -> LogData:
             except ValueError:
                 vals.append(math.nan)
         cols[name] = np.array(vals, dtype=float)
+    t_log = cols["t_s"]
+    back = np.flatnonzero(np.diff(t_log) < 0)
+    if back.size:  # (a reversed log replayed to a negative duration, exit 0)
+        k = int(back[0]) + 1
+        raise InputError(f"{path}: tick row {k + 1} has t_s = {t_log[k]:g} s after "
+                         f"{t_log[k - 1]:g} s; expected the increasing times spheresim run "
+                         "writes (a log sorted or joined from pieces?)")
     missing = [c for c in COLUMNS if c not in idx]
     for name in missing:
         if name not in _STRING_COLUMNS:
@@ -568,14 +575,17 @@ def read_log(path: str | Path) -> LogData:
     events: list[dict] = []
     ep = events_path_for(path)
     if ep.exists():
-        with open(ep) as eh:
-            for line in eh:
-                line = line.strip()
-                if not line:
-                    continue
-                try:
-                    events.append(json.loads(line))
-                except json.JSONDecodeError:
-                    continue
+        from ..inputs import read_user_text
+
+        for line in read_user_text(ep, what="the log's event file",
+                                   expected="the JSON lines spheresim run wrote beside "
+                                            "the log").splitlines():
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                events.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
     return LogData(columns=cols, state=state, mode=mode, events=events,
                    missing_columns=missing, skipped_rows=len(all_rows) - len(good))

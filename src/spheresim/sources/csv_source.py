@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from spheresim.errors import InputError
+from spheresim.inputs import read_user_text
 from spheresim.rotations import log_so3
 from spheresim.sources.base import FlightSample, FlightTrace, euler321_to_R
 
@@ -45,6 +46,8 @@ _FORCE = ("fx_m_s2", "fy_m_s2", "fz_m_s2")
 #: Largest rotation between two rows for which rates are derived (beyond it the sampling is too
 #: coarse to tell which way the body turned).
 _MAX_STEP_RAD = math.radians(90.0)
+#: Smallest time step between rows, s: no recording is sampled faster than 1 MHz.
+_MIN_STEP_S = 1e-6
 
 
 def body_rates_from_orientation(t_s: np.ndarray, R_nb: np.ndarray) -> np.ndarray:
@@ -150,12 +153,11 @@ class CSVSource:
     # -- parsing --------------------------------------------------------------------------------
     def _read(self) -> tuple[FlightTrace, bool]:
         where = str(self.path)
-        try:
-            text = self.path.read_text(encoding="utf-8-sig")
-        except FileNotFoundError as exc:
-            raise InputError(f"{where}: no such CSV file") from exc
-        except (OSError, UnicodeDecodeError) as exc:
-            raise InputError(f"{where}: cannot read the file: {exc}") from exc
+        if not self.path.exists():
+            raise InputError(f"{where}: no such CSV file")
+        text = read_user_text(self.path, what="flight recording",
+                              expected="a CSV file with columns t, roll_deg, pitch_deg, "
+                                       "heading_deg (docs/outputs.md)")
         lines = [
             (no, line)
             for no, line in enumerate(text.splitlines(), start=1)
@@ -228,6 +230,13 @@ class CSVSource:
             raise InputError(
                 f"{where} line {lines[i + 2][0]}, column 't': time {t[i + 1]:g} s does not "
                 f"increase (previous row has t = {t[i]:g} s); expected strictly increasing times"
+            )
+        if np.any(dt < _MIN_STEP_S):  # (steps of 1e-300 s divided by zero in the shaping)
+            i = int(np.argmax(dt < _MIN_STEP_S))
+            raise InputError(
+                f"{where} line {lines[i + 2][0]}, column 't': time {float(t[i + 1])!r} s is "
+                f"{dt[i]:.3g} s after the previous row's; expected steps of at least "
+                f"{_MIN_STEP_S:g} s (a recording sampled at most at 1 MHz)"
             )
         euler = np.radians(
             np.stack([col["roll_deg"], col["pitch_deg"], col["heading_deg"]], axis=1)

@@ -230,7 +230,11 @@ def _load_maneuver(maneuver: str | Path) -> _Maneuver:
     else:
         path = Path(maneuver)
         if path.suffix == ".toml" and path.is_file():
-            name, text = path.stem, path.read_text(encoding="utf-8")
+            from ..inputs import read_user_text
+
+            name, text = path.stem, read_user_text(path, what="maneuver file",
+                                                   expected="a TOML maneuver description",
+                                                   error=SourceError)
         else:
             raise SourceError(
                 f"unknown maneuver {str(maneuver)!r}: expected one of the library "
