@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -21,8 +22,8 @@ def _floats(text: str, name: str, n: int) -> list[float]:
         vals = [float(p) for p in parts]
     except ValueError:
         raise InputError(f"{name} = {text!r}; expected {n} comma-separated numbers") from None
-    if len(vals) != n:
-        raise InputError(f"{name} = {text!r}; expected {n} comma-separated numbers")
+    if len(vals) != n or not all(math.isfinite(v) for v in vals):
+        raise InputError(f"{name} = {text!r}; expected {n} comma-separated finite numbers")
     return vals
 
 
@@ -36,9 +37,11 @@ def _print_table(table) -> None:
 
 
 def _cmd_reproduce(args) -> int:
+    from .model.machine import load_machine
     from .outputs import prepare_dir
     from .thesis.reproduce import reproduce
 
+    load_machine(args.machine)  # a bad machine is refused before --out is made
     prepare_dir(args.out, flag="--out", force=args.force)
     res = reproduce(Path(args.out), machine=args.machine, progress=not args.json)
     if args.json:
@@ -158,15 +161,27 @@ def _cmd_fly(args) -> int:
     from .report.fly_figures import animate, plot_all
     from .sources import collect, open_source
 
-    spec = args.source or f"jsbsim:{args.maneuver}"
+    if args.source and args.maneuver:
+        raise InputError(f"--maneuver {args.maneuver!r} and --source {args.source!r}: give "
+                         "one of them (--source jsbsim:NAME flies a maneuver too)")
+    spec = args.source or f"jsbsim:{args.maneuver or 'barrel-roll'}"
     kw = {}
-    if spec.startswith("jsbsim:") or ":" not in spec:
+    if spec.lower().startswith("jsbsim:") or ":" not in spec:
         kw = {"aircraft": args.aircraft, "duration_s": args.duration}
     if args.duration is not None and not (args.duration > 0):
         raise InputError(f"--duration {args.duration}: expected a positive number of seconds")
+    from .pipeline.fly import MAX_CONTROL_STEPS
+
+    if args.duration is not None and args.duration * 1000.0 > MAX_CONTROL_STEPS:
+        # (refused before JSBSim flies it, which took minutes before the same refusal)
+        raise InputError(f"--duration {args.duration:g}: fly simulates at most "
+                         f"{MAX_CONTROL_STEPS / 1000.0:g} s of flight (at 1 kHz)")
     if args.duration is not None and not kw:
         raise InputError("--duration applies to JSBSim maneuvers (--maneuver, --source "
                          "jsbsim:NAME), not to a recording; cut the CSV instead")
+    if args.aircraft is not None and not kw:
+        raise InputError(f"--aircraft applies to JSBSim maneuvers (--maneuver, --source "
+                         f"jsbsim:NAME), not to {spec!r}, whose aircraft is the recording's")
     source = open_source(spec, **{k: v for k, v in kw.items() if v is not None})
     machine = load_machine(args.machine)
     # The cueing file is checked before the source is flown (a bad key is refused at once).
@@ -178,8 +193,8 @@ def _cmd_fly(args) -> int:
     check_flyable(trace, where=spec)
     res = fly(trace, machine, cueing=args.cueing, controller=args.controller,
               cueing_params=cueing_params, progress=not args.json)
+    summary = res.summary()  # (before any file: a flight it refuses leaves --out as it was)
     res.to_csv(out / "trace.csv")
-    summary = res.summary()
     summary["files"] = {"trace": "trace.csv", **plot_all(res, out)}
     if not args.no_animation:
         summary["files"]["animation"] = animate(res, out / "animation.gif").name
@@ -275,7 +290,7 @@ def _parser() -> argparse.ArgumentParser:
         "fly", help="fly an aircraft maneuver on the machine: plots, animation",
         usage="spheresim fly [--maneuver NAME | --source SPEC] --out DIR [options]\n"
               "       spheresim fly --list-maneuvers")
-    f.add_argument("--maneuver", default="barrel-roll", help="maneuver of the library")
+    f.add_argument("--maneuver", help="maneuver of the library (default barrel-roll)")
     f.add_argument("--source", help="flight source: jsbsim:MANEUVER or csv:PATH")
     f.add_argument("--aircraft", help="JSBSim aircraft (default: the maneuver's, the F-16)")
     f.add_argument("--duration", type=float, help="JSBSim run length (s)")
@@ -331,11 +346,24 @@ _FLAGS: dict[str, tuple[tuple[str, str], ...]] = {
 
 
 def _cli_words(command: str, message: str) -> str:
-    """``message`` with the Python argument names of :data:`_FLAGS` replaced by their flags."""
+    """``message`` with the Python argument names of :data:`_FLAGS` replaced by their flags.
+
+    Where the message gives an argument's value (``name = value``, also ``Class.name =``)
+    always; a bare ``snake_case`` name too, unless the message is about a file's keys (a
+    maneuver file's ``duration_s`` is its key, not ``--duration``); never inside a path or
+    quotes (``.../jsbsim/aircraft``)."""
     import re
 
+    about_keys = re.search(r"\bkeys?\b", message) is not None
     for name, flag in _FLAGS.get(command, ()):
-        message = re.sub(rf"(?<![\w-]){re.escape(name)}(?![\w])", flag, message)
+        guard = r"(?<![\w./'\"-])"
+        if "=" in name:  # a whole phrase (``allow_remote=True``), replaced as it is
+            message = re.sub(rf"{guard}{re.escape(name)}(?![\w])", flag, message)
+            continue
+        message = re.sub(rf"{guard}(?:[A-Z]\w*\.)?{re.escape(name)}(?=\s*=[^=])", flag,
+                         message)
+        if "_" in name and not about_keys:
+            message = re.sub(rf"{guard}{re.escape(name)}(?![\w'\"])", flag, message)
     return message
 
 

@@ -39,7 +39,8 @@ MAX_CONTROL_STEPS = 10_000_000
 
 def check_flyable(trace: FlightTrace, *, control_rate_hz: float = 1000.0,
                   where: str | None = None) -> None:
-    """Refuse a flight whose simulation would take more than :data:`MAX_CONTROL_STEPS`.
+    """Refuse a flight of fewer than 2 samples, or whose simulation would take more than
+    :data:`MAX_CONTROL_STEPS`.
 
     Parameters
     ----------
@@ -56,8 +57,9 @@ def check_flyable(trace: FlightTrace, *, control_rate_hz: float = 1000.0,
         The message names the flight, its time span and the bound.
     """
     t = np.asarray(trace.t_s, dtype=float)
-    if len(t) < 2:
-        return
+    if len(t) < 2:  # (it failed later, after trace.csv was written, naming nothing)
+        raise InputError(f"{where or trace.name}: the flight has {len(t)} sample(s); expected "
+                         "at least 2 (a longer --duration or recording)")
     dt = np.diff(t)
     steps = float(np.sum(np.maximum(1.0, np.round(dt * control_rate_hz)))) + 1.0
     if steps > MAX_CONTROL_STEPS:

@@ -155,6 +155,19 @@ def _live_cueing(mode: str) -> str:
     return mode
 
 
+def floor_duration(floor: str, duration_s: float | None) -> float | None:
+    """How long the floor (an empty paced loop before and after the run) is measured, s, for
+    ``--floor`` ``floor`` and a run of ``duration_s`` (None: until quit); None: no floor. As
+    long as the run, at most :data:`~.loop.FLOOR_MAX_S` (a floor of an hour's run waited an
+    hour before it; over 3600 s the loop refused the run)."""
+    from .loop import FLOOR_MAX_S, FLOOR_MIN_RUN_S
+
+    if floor == "off" or (floor == "auto" and (duration_s is None
+                                               or duration_s < FLOOR_MIN_RUN_S)):
+        return None
+    return min(float(duration_s), FLOOR_MAX_S) if duration_s else FLOOR_MIN_RUN_S
+
+
 def add_run_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``run`` to an ``argparse`` sub-parser set; returns its parser."""
     p = subparsers.add_parser(
@@ -211,7 +224,7 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--cueing-config", help="TOML file of cueing parameters")
     p.add_argument("--aircraft", help="JSBSim aircraft (jsbsim: sources)")
     p.add_argument("--watchdog-s", type=float, default=0.1,
-                   help="no valid packet for this long -> hold (s)")
+                   help="no valid packet for this long -> hold (s, at most 2)")
     p.add_argument("--park-after-s", type=float, default=2.0,
                    help="holding for this long more -> park (s)")
     p.add_argument("--spin-us", type=float,
@@ -230,9 +243,9 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
                         "SCHED_OTHER), fifo (needs sleeping pacing: busy-waiting under "
                         "SCHED_FIFO stalls up to 48 ms), other")
     p.add_argument("--floor", choices=["auto", "on", "off"], default="auto",
-                   help="measure an empty busy-waiting paced loop for the run's duration just "
-                        "before and after it, and report its missed deadlines beside the "
-                        "run's (auto: for runs of 10 s or more)")
+                   help="measure an empty busy-waiting paced loop for the run's duration (at "
+                        "most 60 s) just before and after it, and report its missed "
+                        "deadlines beside the run's (auto: for runs of 10 s or more)")
     p.add_argument("--prefetch", choices=["on", "off"], default="on",
                    help="before each deadline, take the coming tick's records and rehearse "
                         "its tick, so that it starts with its code and data in the caches "
@@ -259,7 +272,7 @@ def cmd_run(args) -> int:
     from ..model.machine import load_machine
     from .clock import MonotonicClock
     from .front_worker import LIVE_SCHEMES, source_from_spec
-    from .loop import FLOOR_MIN_RUN_S, RealTimeLoop
+    from .loop import RealTimeLoop
 
     if args.rate_hz is None or not (10.0 <= args.rate_hz <= 20000.0):
         raise InputError(f"--rate-hz {args.rate_hz}: expected 10 .. 20000")
@@ -298,12 +311,15 @@ def cmd_run(args) -> int:
         check_token(args.command_token)
     from .supervisor import SupervisorConfig
 
-    if args.log:
+    if args.log is not None:  # ("" is refused by prepare_file, not taken for no log)
         # Before anything starts: an existing log is never overwritten without --force, and an
         # unwritable path is a one-line error, not a traceback after homing.
+        from ..errors import InputError
         from ..outputs import prepare_file
         from .log import events_path_for
 
+        if not str(args.log).strip():
+            raise InputError("--log '': expected the path of the CSV tick log to write")
         prepare_file(args.log, flag="--log", force=args.force,
                      companions=[events_path_for(args.log)])
     machine = load_machine(args.machine)
@@ -331,10 +347,7 @@ def cmd_run(args) -> int:
             except OSError as exc:  # no temporary space: fly all the same, without the metric
                 log_path, no_log = None, f"no temporary directory for the tick log ({exc})"
         duration = args.duration if args.duration is not None else length
-        floor_s = None
-        if args.floor == "on" or (args.floor == "auto" and duration is not None
-                                  and duration >= FLOOR_MIN_RUN_S):
-            floor_s = float(duration) if duration else FLOOR_MIN_RUN_S
+        floor_s = floor_duration(args.floor, duration)
         loop = RealTimeLoop(source, machine, drive=drive, cueing=args.cueing,
                             controller=args.controller, rate_hz=args.rate_hz,
                             watchdog_s=args.watchdog_s, park_after_s=args.park_after_s,
@@ -420,8 +433,11 @@ def cmd_replay(args) -> int:
     from ..report.replay import replay
     from .log import read_log
 
+    if not Path(args.log).exists():
+        raise InputError(f"no such log {args.log!r}")
     if not Path(args.log).is_file():
-        raise InputError(f"replay: no such log {args.log!r}")
+        raise InputError(f"{args.log!r} is not a file; expected the CSV tick log of "
+                         "spheresim run --log")
     log = read_log(args.log)  # a log that is not one is refused before --out is touched
     prepare_dir(args.out, flag="--out", force=args.force)
     summary = replay(log, args.out, log_path=args.log)

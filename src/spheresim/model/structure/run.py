@@ -47,8 +47,10 @@ def read_trace(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
         or times that do not increase.
     """
     p = Path(path)
-    if not p.is_file():
+    if not p.exists():
         raise InputError(f"--trace {str(p)!r}: no such file")
+    if not p.is_file():
+        raise InputError(f"--trace {str(p)!r}: not a file; expected a fly trace.csv")
     try:
         with open(p, newline="") as fh:
             rows = list(csv.reader(fh))
@@ -144,13 +146,13 @@ def run_structure(machine_spec: str, out: Path, *, maneuver: str | None = None,
         if maneuver not in known and not (maneuver.endswith(".toml") and Path(maneuver).is_file()):
             raise InputError(f"--maneuver {maneuver!r}: unknown; expected 'all', a maneuver file "
                              f"(.toml) or one of {', '.join(known)}")
-    _check_out(out, force)
-    machine = load_machine(machine_spec)
+    machine = load_machine(machine_spec)  # (a bad machine is refused before --out is made)
     for axis in AXES:
         if machine.sphere(axis).structure is None:
             from ...errors import MachineError
             raise MachineError(f"machine {machine_spec!r}: table '[{axis}.structure]' is missing; "
                                "expected the belts' section and material (see docs/structure.md)")
+    _check_out(out, force)
     seg = segments_per_belt
     m1, m2 = load_machine("model-1"), load_machine("model-2")
     steps = 1 + 6 + 6 + 3 + 1 + 3 + (4 if (maneuver or trace) else 0)
