@@ -108,6 +108,9 @@ _STATE_CODE = {name: float(k) for k, name in enumerate(STATES)}
 _MODE_CODE = {name: float(k) for k, name in enumerate(MODES)}
 #: Runs at least this long measure the floor (an empty paced loop) before and after by default.
 FLOOR_MIN_RUN_S = 10.0
+#: Longest floor measured, s: a floor as long as an hour's run would wait an hour before and
+#: after it (a minute of empty loop gives its missed fraction to well under 0.01 %).
+FLOOR_MAX_S = 60.0
 
 
 @dataclass

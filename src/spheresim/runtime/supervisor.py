@@ -110,6 +110,15 @@ class TransitionRefused(Exception):
     """A transition the table does not allow (raised only by ``transition(..., strict=True)``)."""
 
 
+#: Upper bounds of the supervisor's timeouts, s, and why: a larger value would switch the
+#: safety function off in effect (a watchdog of 1e9 s never holds on a dead source). A long
+#: hold (``park_after_s``) is not bounded: the machine holds still on its last target.
+_SAFETY_MAXIMA: dict[str, tuple[float, str]] = {
+    "watchdog_s": (2.0, "the source's silence after which the machine holds; a longer one "
+                   "flies on for that long on a dead source"),
+}
+
+
 @dataclass(frozen=True)
 class SupervisorConfig:
     """Settings of the supervisor (times s, angles rad, rates rad/s).
@@ -117,7 +126,7 @@ class SupervisorConfig:
     Attributes
     ----------
     watchdog_s : float
-        No valid sample for this long -> hold the last reference.
+        No valid sample for this long -> hold the last reference (at most 2 s).
     park_after_s : float
         Holding for this long more -> park.
     drive_timeout_s : float
@@ -195,6 +204,10 @@ class SupervisorConfig:
                                                        "angle_tolerance_rad")):
                     raise InputError(f"SupervisorConfig.{f.name} = {v!r}; expected a positive "
                                      "number")
+        for name, (most, why) in _SAFETY_MAXIMA.items():
+            if getattr(self, name) > most:
+                raise InputError(f"SupervisorConfig.{name} = {getattr(self, name)!r}; expected "
+                                 f"at most {most:g} s ({why})")
         for name in ("home_rate_fraction", "home_accel_fraction", "home_jerk_fraction",
                      "brake_accel_fraction", "soft_start_rate_fraction",
                      "soft_start_accel_fraction"):

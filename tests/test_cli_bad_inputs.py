@@ -1,0 +1,203 @@
+"""User mistakes an adversarial pass over every command found (stop 22): each was a traceback,
+a hang, a wrong result with exit 0, or an output folder left inconsistent. Each must now end in
+exit status 2 and one stderr line naming the file or flag, the value and what was expected,
+with nothing that existed lost (``fail`` of tests/test_cli_errors.py)."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+from test_cli_errors import fail
+
+from spheresim.cli import main
+from spheresim.inputs import read_user_text
+from spheresim.runtime.supervisor import SupervisorConfig
+
+GOOD_CSV = "t,roll_deg,pitch_deg,heading_deg\n0,0,0,0\n0.5,1,0,0\n1,2,0,0\n"
+
+
+@pytest.fixture
+def good_csv(tmp_path):
+    p = tmp_path / "good.csv"
+    p.write_text(GOOD_CSV)
+    return p
+
+
+@pytest.fixture
+def latin1(tmp_path):
+    """A file with a byte that is not UTF-8 (0xe9, Latin-1's e-acute) after a comment."""
+    def make(name: str, body: str) -> str:
+        p = tmp_path / name
+        p.write_bytes(b"# caf\xe9\n" + body.encode())
+        return str(p)
+    return make
+
+
+def test_read_user_text_names_each_way_a_path_is_wrong(tmp_path):
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)  # reading it would block forever: it is refused before it is opened
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(b"ok\n\xff\n")
+    bom = tmp_path / "bom.csv"
+    bom.write_bytes(b"\xef\xbb\xbft,x\n")
+    cases = {fifo: "is a fifo", tmp_path: "is a directory", tmp_path / "none": "does not exist",
+             bad: "is not UTF-8 text (byte 0xff at offset 3)"}
+    for path, words in cases.items():
+        with pytest.raises(Exception) as e:
+            read_user_text(path, what="thing", expected="a test file")
+        assert words in str(e.value) and str(path) in str(e.value)
+        assert "expected a test file" in str(e.value)
+    assert read_user_text(bom, what="thing", expected="x") == "t,x\n"  # the mark is dropped
+
+
+def test_files_that_are_not_utf8_are_named_not_a_traceback(capsys, tmp_path, good_csv, latin1):
+    out = str(tmp_path / "o")
+    fail(capsys, ["fly", "--source", f"csv:{good_csv}", "--out", out, "--cueing-config",
+                  latin1("c.toml", "[perceptual]\nonset_scale = 0.5\n")],
+         "cueing config", "c.toml", "not UTF-8", "0xe9")
+    fail(capsys, ["fly", "--maneuver", latin1("m.toml", 'aircraft = "f16"\n'), "--out", out],
+         "maneuver file", "m.toml", "not UTF-8")
+    fail(capsys, ["simulate", "--torques", latin1("t.csv", "t,tau_outer,tau_middle,tau_inner\n"),
+                  "--out", str(tmp_path / "s.csv")], "torques file", "t.csv", "not UTF-8")
+    fail(capsys, ["sweep", latin1("w.toml", "[scenarios]\nstep = true\n"), "--out",
+                  str(tmp_path / "w")], "sweep config", "w.toml", "not UTF-8")
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_fifo_given_as_an_input_is_refused_not_waited_on(capsys, tmp_path):
+    fifo = tmp_path / "f.csv"
+    os.mkfifo(fifo)
+    fail(capsys, ["fly", "--source", f"csv:{fifo}", "--out", str(tmp_path / "o")],
+         "f.csv", "fifo")
+    fail(capsys, ["design", "--machine", str(fifo)], "f.csv", "not a regular file")
+    fail(capsys, ["simulate", "--torques", str(fifo), "--out", str(tmp_path / "s.csv")],
+         "fifo")
+
+
+def test_time_steps_below_a_microsecond_are_refused(capsys, tmp_path):
+    p = tmp_path / "tiny.csv"
+    p.write_text("t,roll_deg,pitch_deg,heading_deg\n0,0,0,0\n1e-300,1,0,0\n2e-300,1,0,0\n")
+    line = fail(capsys, ["fly", "--source", f"csv:{p}", "--out", str(tmp_path / "o")],
+                "tiny.csv", "line 3", "1e-300", "at least 1e-06 s")
+    assert "ZeroDivision" not in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_parameters_that_the_solver_or_the_design_cannot_use_are_refused(capsys, tmp_path,
+                                                                         good_csv):
+    cfg = tmp_path / "h.toml"
+    cfg.write_text("[mpc]\nstep_s = 1e300\n")
+    fail(capsys, ["fly", "--source", f"csv:{good_csv}", "--cueing", "mpc", "--cueing-config",
+                  str(cfg), "--out", str(tmp_path / "o")], "mpc.step_s", "1e+300",
+         "a positive number (s), at most 10")
+    top = tmp_path / "top.toml"
+    top.write_text("onset_scale = 1\n")
+    fail(capsys, ["fly", "--source", f"csv:{good_csv}", "--cueing-config", str(top), "--out",
+                  str(tmp_path / "o")], "'onset_scale' is outside any section", "[perceptual]")
+    fail(capsys, ["design", "--settling-time-s", "inf"], "--settling-time-s", "inf", "finite")
+
+
+def test_simulate_refuses_what_it_cannot_integrate(capsys, tmp_path):
+    def torques(name, rows):
+        p = tmp_path / name
+        p.write_text("t,tau_outer,tau_middle,tau_inner\n" + rows)
+        return str(p)
+    out = tmp_path / "s.csv"
+    fail(capsys, ["simulate", "--torques", torques("h.csv", "0,1e300,0,0\n0.1,1e300,0,0\n"),
+                  "--out", str(out)], "integration failed", "1e+300")
+    assert not out.exists()  # no trajectory of NaN written with exit 0
+    fail(capsys, ["simulate", "--torques", torques("l.csv", "0,1,0,0\n1e9,1,0,0\n"), "--out",
+                  str(out)], "l.csv", "1e+09 s", "at most 3600 s")
+    fail(capsys, ["simulate", "--torques", torques("b.csv", "0,1,0,0\n\n1,1,0,0\n0.5,1,0,0\n"),
+                  "--out", str(out)], "row 5")  # its line, counting the blank one
+    fail(capsys, ["simulate", "--torques", torques("g.csv", "0,1,0,0\n1,1,0,0\n"), "--out",
+                  str(out), "--q0", "nan,0,0"], "--q0", "nan,0,0", "finite")
+
+
+@pytest.mark.parametrize("config, words", [
+    ('[base]\ndt_s = "fast"\n', ("[base] dt_s", "'fast'")),
+    ('[random]\nn = 3\n"machine.outer.gear_ratio" = [60, 40]\n', ("low < high",)),
+    ('[grid]\n"cueing.mode" = ["nope"]\n', ("cueing.mode", "'nope'", "perceptual")),
+    ('[base]\ncueing = "nope"\n', ("[base] cueing", "'nope'")),
+    ('[grid]\n"cueing.perceptual.onset_scal" = [1]\n', ("unknown key", "onset_scal")),
+    ('[grid]\n"cueing.perceptual.onset_scale" = [-1]\n', ("onset_scale", "-1")),
+])
+def test_a_sweep_refuses_a_cueing_or_a_number_that_does_not_exist(capsys, tmp_path, config,
+                                                                   words):
+    p = tmp_path / "w.toml"
+    p.write_text(config + "[scenarios]\nstep = true\n")
+    fail(capsys, ["sweep", str(p), "--out", str(tmp_path / "w")], "w.toml", *words)
+    assert not (tmp_path / "w").exists()  # refused before any design ran
+
+
+def test_a_watchdog_long_enough_to_switch_it_off_is_refused(capsys):
+    with pytest.raises(Exception, match=r"watchdog_s = 1000000000.0; expected at most 2 s"):
+        SupervisorConfig(watchdog_s=1e9)
+    SupervisorConfig(watchdog_s=2.0)  # the bound itself is allowed
+    fail(capsys, ["run", "--source", "jsbsim:loop", "--watchdog-s", "5", "--no-estop-port"],
+         "--watchdog-s = 5", "at most 2 s")
+
+
+def test_an_empty_log_name_is_refused_not_taken_for_no_log(capsys):
+    fail(capsys, ["run", "--source", "jsbsim:loop", "--log", "", "--no-estop-port"],
+         "--log ''")
+
+
+def test_fly_refuses_flags_that_do_not_apply(capsys, tmp_path, good_csv):
+    out = str(tmp_path / "o")
+    fail(capsys, ["fly", "--source", f"csv:{good_csv}", "--aircraft", "c172x", "--out", out],
+         "--aircraft", "recording")
+    fail(capsys, ["fly", "--source", f"csv:{good_csv}", "--maneuver", "loop", "--out", out],
+         "--maneuver 'loop'", "--source")
+    fail(capsys, ["fly", "--source", "JSBSIM:loop", "--duration", "1e9", "--out", out],
+         "--duration 1e+09", "at most")  # the scheme in capitals is still JSBSim's
+
+
+def test_a_flight_of_one_sample_leaves_an_earlier_output_as_it_was(capsys, tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "trace.csv").write_text("an earlier run's trace\n")
+    (out / "summary.json").write_text(json.dumps({"earlier": True}))
+    fail(capsys, ["fly", "--maneuver", "loop", "--duration", "1e-6", "--out", str(out),
+                  "--force", "--no-animation"], "1 sample", "at least 2")
+    assert (out / "trace.csv").read_text() == "an earlier run's trace\n"
+
+
+def test_a_bad_machine_leaves_no_output_folder(capsys, tmp_path):
+    bad = tmp_path / "neg.toml"
+    bad.write_text("[outer.motor]\nR_ohm = -1\n")
+    for cmd in ("structure", "reproduce"):
+        out = tmp_path / cmd
+        rc = main([cmd, "--machine", str(bad), "--out", str(out)])
+        assert rc == 2
+        assert not out.exists(), cmd
+    capsys.readouterr()
+    fail(capsys, ["design", "--machine", ""], "machine ''", "preset")
+
+
+def test_a_reversed_log_is_refused_by_replay(capsys, tmp_path):
+    from spheresim.runtime.log import COLUMNS
+
+    rows = []
+    for k in range(3):
+        row = {c: "0" for c in COLUMNS}
+        row.update(t_s=f"{0.002 - 0.001 * k}", state="live", mode="flight")
+        rows.append(",".join(row[c] for c in COLUMNS))
+    log = tmp_path / "rev.csv"
+    log.write_text(",".join(COLUMNS) + "\n" + "\n".join(rows) + "\n")
+    fail(capsys, ["replay", str(log), "--out", str(tmp_path / "r")], "rev.csv", "tick row 2",
+         "increasing")
+
+
+def test_the_floor_of_a_long_run_is_at_most_a_minute():
+    """``run --duration 4000`` was refused (the floor as long as the run, over 3600 s)."""
+    from spheresim.runtime.cli_run import floor_duration
+    from spheresim.runtime.loop import FLOOR_MAX_S
+
+    assert floor_duration("auto", 4000.0) == FLOOR_MAX_S == 60.0
+    assert floor_duration("auto", 30.0) == 30.0
+    assert floor_duration("auto", 5.0) is None and floor_duration("auto", None) is None
+    assert floor_duration("on", 5.0) == 5.0 and floor_duration("on", None) == 10.0
+    assert floor_duration("off", 4000.0) is None
