@@ -201,3 +201,18 @@ def test_the_floor_of_a_long_run_is_at_most_a_minute():
     assert floor_duration("auto", 5.0) is None and floor_duration("auto", None) is None
     assert floor_duration("on", 5.0) == 5.0 and floor_duration("on", None) == 10.0
     assert floor_duration("off", 4000.0) is None
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--method", "lqr", "--overshoot-pct", "10"], ("--overshoot-pct 10", "pole-placement")),
+    (["--q", "1,1,1"], ("--q 1,1,1", "lqr or lqi")),
+    (["--method", "lqr", "--q", "0,0,0"], ("--q 0,0,0", "not all zero")),
+    (["--method", "lqr", "--r", "0"], ("--r 0", "> 0")),
+    (["--method", "lqi", "--q-integral", "-1"], ("--q-integral -1", ">= 0")),
+    (["--method", "lqr", "--q", "nan,1,1"], ("--q", "nan,1,1", "finite")),
+    (["--overshoot-pct", "abc"], ("--overshoot-pct", "'abc'", "a finite number")),
+])
+def test_design_refuses_a_flag_of_another_method_and_weights_that_give_no_feedback(
+        capsys, argv, words):
+    """Before, a pole-placement flag given to LQR was ignored and Q = 0 gave zero gains."""
+    fail(capsys, ["design", *argv], *words)

@@ -17,13 +17,14 @@ __all__ = ["main"]
 def _floats(text: str, name: str, n: int) -> list[float]:
     from .errors import InputError
 
-    parts = [p for p in text.replace(" ", "").split(",") if p]
+    parts = [p for p in str(text).replace(" ", "").split(",") if p]
+    want = "a finite number" if n == 1 else f"{n} comma-separated finite numbers"
     try:
         vals = [float(p) for p in parts]
     except ValueError:
-        raise InputError(f"{name} = {text!r}; expected {n} comma-separated numbers") from None
+        raise InputError(f"{name} = {text!r}; expected {want}") from None
     if len(vals) != n or not all(math.isfinite(v) for v in vals):
-        raise InputError(f"{name} = {text!r}; expected {n} comma-separated finite numbers")
+        raise InputError(f"{name} = {text!r}; expected {want}")
     return vals
 
 
@@ -56,6 +57,19 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+#: The design command's method flags: flag, default, what it is.
+_DESIGN_FLAGS = (("--overshoot-pct", 5.0, "overshoot of the dominant poles, %"),
+                 ("--settling-time-s", 1.0, "2 % settling time, s"),
+                 ("--third-pole-factor", 5.0, "third pole as a multiple of the dominant ones"),
+                 ("--q", "1000,1,1", "diagonal of Q (angle, rate, current)"),
+                 ("--q-integral", 20000.0, "LQI weight of the integral"),
+                 ("--r", 0.01, "R (voltage weight)"))
+_DESIGN_FLAG_METHODS = {"--overshoot-pct": ("pole-placement",),
+                        "--settling-time-s": ("pole-placement",),
+                        "--third-pole-factor": ("pole-placement",),
+                        "--q": ("lqr", "lqi"), "--q-integral": ("lqi",), "--r": ("lqr", "lqi")}
+
+
 def _cmd_design(args) -> int:
     from .control.design import (
         PoleSpec,
@@ -64,10 +78,32 @@ def _cmd_design(args) -> int:
         design_pole_placement,
         designs_to_json,
     )
+    from .errors import InputError
     from .model.machine import load_machine
 
     machine = load_machine(args.machine)
+    # Each method's own flags: one given to another method was ignored (stop 22's hunt).
+    for flag, default, _ in _DESIGN_FLAGS:
+        dest = flag[2:].replace("-", "_")
+        value = getattr(args, dest)
+        methods = _DESIGN_FLAG_METHODS[flag]
+        if value is not None and args.method not in methods:
+            raise InputError(f"{flag} {value}: applies to --method {' or '.join(methods)}, "
+                             f"not to {args.method}")
+        if value is None:
+            value = default
+        elif flag != "--q":
+            value = _floats(value, flag, 1)[0]
+        setattr(args, dest, value)
     q = _floats(args.q, "--q", 3)
+    if args.method != "pole-placement":
+        if min(q) < 0 or max(q) <= 0:
+            raise InputError(f"--q {args.q}: expected 3 weights >= 0, not all zero (all zero: "
+                             "no feedback, zero gains)")
+        if not args.r > 0:
+            raise InputError(f"--r {args.r:g}: expected a voltage weight > 0")
+        if args.method == "lqi" and not args.q_integral >= 0:
+            raise InputError(f"--q-integral {args.q_integral:g}: expected a weight >= 0")
     if args.method == "pole-placement":
         spec = PoleSpec(overshoot_pct=args.overshoot_pct, settling_time_s=args.settling_time_s,
                         third_pole_factor=args.third_pole_factor)
@@ -267,12 +303,8 @@ def _parser() -> argparse.ArgumentParser:
                         "--machine thesis gives the thesis' Tables 5.2-5.3)")
     d.add_argument("--method", choices=list(design_methods()), default="pole-placement",
                    help="gain design (controllers of the registry with per-axis gains)")
-    d.add_argument("--overshoot-pct", type=float, default=5.0)
-    d.add_argument("--settling-time-s", type=float, default=1.0)
-    d.add_argument("--third-pole-factor", type=float, default=5.0)
-    d.add_argument("--q", default="1000,1,1", help="diagonal of Q (angle, rate, current)")
-    d.add_argument("--q-integral", type=float, default=20000.0, help="LQI weight of the integral")
-    d.add_argument("--r", type=float, default=0.01, help="R (voltage weight)")
+    for flag, default, what in _DESIGN_FLAGS:
+        d.add_argument(flag, help=f"{what} (default {default})")
     d.add_argument("--json", action="store_true")
     d.set_defaults(func=_cmd_design)
 
