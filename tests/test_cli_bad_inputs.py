@@ -216,3 +216,8 @@ def test_design_refuses_a_flag_of_another_method_and_weights_that_give_no_feedba
         capsys, argv, words):
     """Before, a pole-placement flag given to LQR was ignored and Q = 0 gave zero gains."""
     fail(capsys, ["design", *argv], *words)
+
+
+def test_a_bad_command_port_is_named_before_anything_is_built(capsys):
+    fail(capsys, ["run", "--source", "jsbsim:loop", "--estop-port", "-1"], "--estop-port -1",
+         "0..65535")

@@ -276,6 +276,10 @@ def cmd_run(args) -> int:
 
     if args.rate_hz is None or not (10.0 <= args.rate_hz <= 20000.0):
         raise InputError(f"--rate-hz {args.rate_hz}: expected 10 .. 20000")
+    if not args.no_estop_port and not 0 <= args.estop_port <= 65535:
+        # (checked at once: it was found after the machine, the source and the drive, ~9 s)
+        raise InputError(f"--estop-port {args.estop_port}: expected a UDP port 0..65535 "
+                         "(0: any free one)")
     if args.spin_us is None:
         from .rtenv import default_spin_s
 
