@@ -221,3 +221,12 @@ def test_design_refuses_a_flag_of_another_method_and_weights_that_give_no_feedba
 def test_a_bad_command_port_is_named_before_anything_is_built(capsys):
     fail(capsys, ["run", "--source", "jsbsim:loop", "--estop-port", "-1"], "--estop-port -1",
          "0..65535")
+
+
+def test_a_sweeps_bad_machine_value_is_named_by_its_parameter_not_a_scratch_file(capsys,
+                                                                                 tmp_path):
+    p = tmp_path / "w.toml"
+    p.write_text('[grid]\n"machine.outer.gear_ratio" = [40, -1]\n[scenarios]\nstep = true\n')
+    line = fail(capsys, ["sweep", str(p), "--out", str(tmp_path / "w")],
+                "machine.outer.gear_ratio = -1", "expected a positive value")
+    assert "variant.toml" not in line

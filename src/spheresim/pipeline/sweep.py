@@ -410,10 +410,17 @@ def machine_variant(base: Machine, overrides: dict, motors: dict, *, name: str =
             table = table[p]
         table[parts[-1]] = list(value) if isinstance(value, tuple) else value
     data["name"] = name or base.name
+    from ..errors import MachineError
+
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "variant.toml"
         path.write_text(_toml(data), "utf-8")
-        m = load_machine(path)
+        try:
+            m = load_machine(path)
+        except MachineError as exc:  # named by the design's parameters, not the scratch file
+            given = ", ".join(f"machine.{k} = {v!r}" for k, v in overrides.items())
+            raise InputError(f"the design {given}: "
+                             f"{str(exc).replace(str(path) + ': ', '')}") from None
     _MACHINES[key] = m
     return m
 
