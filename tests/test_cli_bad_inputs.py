@@ -230,3 +230,13 @@ def test_a_sweeps_bad_machine_value_is_named_by_its_parameter_not_a_scratch_file
     line = fail(capsys, ["sweep", str(p), "--out", str(tmp_path / "w")],
                 "machine.outer.gear_ratio = -1", "expected a positive value")
     assert "variant.toml" not in line
+
+
+def test_a_directory_named_like_an_output_file_is_refused_before_the_flight(capsys, tmp_path,
+                                                                            good_csv):
+    """With --force it crashed writing trace.csv, after the whole flight."""
+    out = tmp_path / "o"
+    (out / "trace.csv").mkdir(parents=True)
+    fail(capsys, ["fly", "--source", f"csv:{good_csv}", "--out", str(out), "--force"],
+         "trace.csv there is a directory")
+    assert (out / "trace.csv").is_dir()

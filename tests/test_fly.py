@@ -119,6 +119,11 @@ def test_fly_cli_writes_trace_plots_and_summary(tmp_path):
     for f in ("aircraft_vs_cockpit.png", "tracking.png", "effort.png", "perception.png",
               "felt_force.png"):
         assert (out / f).stat().st_size > 10_000
+    # The list fly checks before the flight (no directory of the same name) is what it writes.
+    from spheresim.report.fly_figures import FLY_FILES
+
+    written = {p.name for p in out.iterdir()}
+    assert written <= set(FLY_FILES) and set(FLY_FILES) - written == {"animation.gif"}
 
 
 def _readable_flight(trace, machine, controller, h=1e-3):

@@ -224,7 +224,10 @@ def _cmd_fly(args) -> int:
     from .cueing.params import load_cueing_params
 
     cueing_params = load_cueing_params(args.cueing_config)
-    out = prepare_dir(args.out, flag="--out", force=args.force)  # before the flight is run
+    from .report.fly_figures import FLY_FILES
+
+    out = prepare_dir(args.out, flag="--out", force=args.force,  # before the flight is run
+                      files=FLY_FILES)
     trace = collect(source, progress=not args.json)
     check_flyable(trace, where=spec)
     res = fly(trace, machine, cueing=args.cueing, controller=args.controller,

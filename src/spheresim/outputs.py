@@ -40,7 +40,8 @@ def _writable_dir(d: Path, *, flag: str, shown: Path) -> None:
                           "choose a writable path") from None
 
 
-def prepare_dir(path: str | os.PathLike, *, flag: str = "--out", force: bool = False) -> Path:
+def prepare_dir(path: str | os.PathLike, *, flag: str = "--out", force: bool = False,
+                files: Iterable[str] = ()) -> Path:
     """Make sure the output directory ``path`` can be written, before any long work.
 
     Parameters
@@ -52,6 +53,9 @@ def prepare_dir(path: str | os.PathLike, *, flag: str = "--out", force: bool = F
     force : bool
         Allow writing into an existing, non-empty directory (its files of the same names are
         replaced; others are left alone).
+    files : names
+        Files the command will write there: none may be a directory already (with ``force``,
+        ``--out`` kept a folder named ``trace.csv``, and the write failed after the flight).
 
     Returns
     -------
@@ -62,7 +66,7 @@ def prepare_dir(path: str | os.PathLike, *, flag: str = "--out", force: bool = F
     ------
     OutputError
         ``path`` is a file, lies under a file, is not writable, or is a non-empty directory and
-        ``force`` is false.
+        ``force`` is false, or holds a directory named as one of ``files``.
     """
     p = Path(path)
     if p.exists() and not p.is_dir():
@@ -75,6 +79,10 @@ def prepare_dir(path: str | os.PathLike, *, flag: str = "--out", force: bool = F
         if non_empty:
             raise OutputError(f"{flag} {p}: the directory exists and is not empty; give a new "
                               "directory, or add --force to overwrite its files")
+    for name in files:
+        if (p / name).is_dir():
+            raise OutputError(f"{flag} {p}: {name} there is a directory, where the command "
+                              "writes a file; move it or give another directory")
     _writable_dir(p, flag=flag, shown=p)
     return p
 

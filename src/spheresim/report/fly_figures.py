@@ -14,7 +14,13 @@ from ..sources.base import euler321_to_R
 from .perception_figures import plot_perception
 from .thesis_figures import save_figure
 
-__all__ = ["animate", "cockpit_R_nb", "continuous_euler_deg", "plot_all", "tilt_angles_deg"]
+__all__ = ["FLY_FILES", "animate", "cockpit_R_nb", "continuous_euler_deg", "plot_all",
+           "tilt_angles_deg"]
+
+#: Every file ``spheresim fly --out DIR`` writes (docs/outputs.md): checked before the flight,
+#: so that none of them is a directory there (tests hold the list to what a run writes).
+FLY_FILES = ("trace.csv", "summary.json", "aircraft_vs_cockpit.png", "tracking.png",
+             "effort.png", "perception.png", "felt_force.png", "animation.gif")
 
 
 def tilt_angles_deg(up_I: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
