@@ -240,3 +240,23 @@ def test_a_directory_named_like_an_output_file_is_refused_before_the_flight(caps
     fail(capsys, ["fly", "--source", f"csv:{good_csv}", "--out", str(out), "--force"],
          "trace.csv there is a directory")
     assert (out / "trace.csv").is_dir()
+
+
+def test_an_event_file_cut_inside_a_character_or_garbled_still_replays(capsys, tmp_path):
+    """A crash can cut the event log inside a UTF-8 character: its torn lines are skipped, as
+    a torn tick row is (the event file was a UnicodeDecodeError traceback)."""
+    from spheresim.runtime.log import COLUMNS, events_path_for
+
+    rows = []
+    for k in range(5):
+        row = {c: "0" for c in COLUMNS}
+        row.update(t_s=f"{0.001 * k}", state="parked", mode="idle")
+        rows.append(",".join(row[c] for c in COLUMNS))
+    log = tmp_path / "run.csv"
+    log.write_text(",".join(COLUMNS) + "\n" + "\n".join(rows) + "\n")
+    events_path_for(log).write_bytes(b'{"t": 0.0, "kind": "run_start"}\n'
+                                     b'{"t": 0.004, "kind": "note", "reason": "caf\xc3')
+    assert main(["replay", str(log), "--out", str(tmp_path / "r"), "--json"]) == 0, \
+        capsys.readouterr().err
+    out = json.loads(capsys.readouterr().out)
+    assert out["ticks"] == 5

@@ -31,7 +31,7 @@ def _kind(mode: int) -> str:
 
 
 def read_user_text(path: str | os.PathLike, *, what: str, expected: str,
-                   error: type[Exception] = InputError) -> str:
+                   error: type[Exception] = InputError, torn_ok: bool = False) -> str:
     """The text of the user's file ``path``.
 
     Parameters
@@ -45,6 +45,10 @@ def read_user_text(path: str | os.PathLike, *, what: str, expected: str,
     error : exception class
         Raised, with a one-line message naming the file, what is wrong and what was expected,
         when the path does not exist, is not a regular file, cannot be read or is not UTF-8.
+    torn_ok : bool
+        Bytes that are not UTF-8 become U+FFFD instead of an error: for a file a crash may
+        have cut inside a character (the run's own event log), whose torn lines the reader
+        skips.
     """
     p = Path(path)
     name = f"{what} {str(p)!r}"
@@ -61,7 +65,7 @@ def read_user_text(path: str | os.PathLike, *, what: str, expected: str,
     except OSError as exc:
         raise error(f"{name} cannot be read ({exc.strerror}); expected {expected}") from None
     try:
-        return data.decode("utf-8-sig")
+        return data.decode("utf-8-sig", errors="replace" if torn_ok else "strict")
     except UnicodeDecodeError as exc:
         raise error(f"{name} is not UTF-8 text (byte {data[exc.start]:#04x} at offset "
                     f"{exc.start}); expected {expected}") from None

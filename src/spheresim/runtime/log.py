@@ -579,7 +579,7 @@ def read_log(path: str | Path) -> LogData:
 
         for line in read_user_text(ep, what="the log's event file",
                                    expected="the JSON lines spheresim run wrote beside "
-                                            "the log").splitlines():
+                                            "the log", torn_ok=True).splitlines():
             line = line.strip()
             if not line:
                 continue
