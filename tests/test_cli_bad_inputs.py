@@ -177,16 +177,21 @@ def test_a_bad_machine_leaves_no_output_folder(capsys, tmp_path):
     fail(capsys, ["design", "--machine", ""], "machine ''", "preset")
 
 
-def test_a_reversed_log_is_refused_by_replay(capsys, tmp_path):
+def _tick_log(path, times_s, state):
+    """A tick log of ``spheresim run --log``'s columns, zeros but the times and the state."""
     from spheresim.runtime.log import COLUMNS
 
     rows = []
-    for k in range(3):
+    for t in times_s:
         row = {c: "0" for c in COLUMNS}
-        row.update(t_s=f"{0.002 - 0.001 * k}", state="live", mode="flight")
+        row.update(t_s=f"{t}", state=state, mode="flight")
         rows.append(",".join(row[c] for c in COLUMNS))
-    log = tmp_path / "rev.csv"
-    log.write_text(",".join(COLUMNS) + "\n" + "\n".join(rows) + "\n")
+    path.write_text(",".join(COLUMNS) + "\n" + "\n".join(rows) + "\n")
+    return path
+
+
+def test_a_reversed_log_is_refused_by_replay(capsys, tmp_path):
+    log = _tick_log(tmp_path / "rev.csv", [0.002, 0.001, 0.0], "live")
     fail(capsys, ["replay", str(log), "--out", str(tmp_path / "r")], "rev.csv", "tick row 2",
          "increasing")
 
@@ -245,15 +250,9 @@ def test_a_directory_named_like_an_output_file_is_refused_before_the_flight(caps
 def test_an_event_file_cut_inside_a_character_or_garbled_still_replays(capsys, tmp_path):
     """A crash can cut the event log inside a UTF-8 character: its torn lines are skipped, as
     a torn tick row is (the event file was a UnicodeDecodeError traceback)."""
-    from spheresim.runtime.log import COLUMNS, events_path_for
+    from spheresim.runtime.log import events_path_for
 
-    rows = []
-    for k in range(5):
-        row = {c: "0" for c in COLUMNS}
-        row.update(t_s=f"{0.001 * k}", state="parked", mode="idle")
-        rows.append(",".join(row[c] for c in COLUMNS))
-    log = tmp_path / "run.csv"
-    log.write_text(",".join(COLUMNS) + "\n" + "\n".join(rows) + "\n")
+    log = _tick_log(tmp_path / "run.csv", [0.001 * k for k in range(5)], "parked")
     events_path_for(log).write_bytes(b'{"t": 0.0, "kind": "run_start"}\n'
                                      b'{"t": 0.004, "kind": "note", "reason": "caf\xc3')
     assert main(["replay", str(log), "--out", str(tmp_path / "r"), "--json"]) == 0, \
