@@ -206,12 +206,13 @@ def _cmd_fly(args) -> int:
         kw = {"aircraft": args.aircraft, "duration_s": args.duration}
     if args.duration is not None and not (args.duration > 0):
         raise InputError(f"--duration {args.duration}: expected a positive number of seconds")
-    from .pipeline.fly import MAX_CONTROL_STEPS
+    from .pipeline.fly import CONTROL_RATE_HZ, MAX_CONTROL_STEPS
 
-    if args.duration is not None and args.duration * 1000.0 > MAX_CONTROL_STEPS:
+    if args.duration is not None and args.duration * CONTROL_RATE_HZ > MAX_CONTROL_STEPS:
         # (refused before JSBSim flies it, which took minutes before the same refusal)
         raise InputError(f"--duration {args.duration:g}: fly simulates at most "
-                         f"{MAX_CONTROL_STEPS / 1000.0:g} s of flight (at 1 kHz)")
+                         f"{MAX_CONTROL_STEPS / CONTROL_RATE_HZ:g} s of flight (at "
+                         f"{CONTROL_RATE_HZ:g} Hz)")
     if args.duration is not None and not kw:
         raise InputError("--duration applies to JSBSim maneuvers (--maneuver, --source "
                          "jsbsim:NAME), not to a recording; cut the CSV instead")

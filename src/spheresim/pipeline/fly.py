@@ -35,9 +35,11 @@ __all__ = ["CUEING_MODES", "MAX_CONTROL_STEPS", "FlyResult", "check_flyable", "f
 #: compute): a bound on the work, so that a recording with a wrong time column (seconds since
 #: 1970, microseconds read as seconds) is refused at once instead of running for days.
 MAX_CONTROL_STEPS = 10_000_000
+#: The controller's rate fly runs at by default, Hz.
+CONTROL_RATE_HZ = 1000.0
 
 
-def check_flyable(trace: FlightTrace, *, control_rate_hz: float = 1000.0,
+def check_flyable(trace: FlightTrace, *, control_rate_hz: float = CONTROL_RATE_HZ,
                   where: str | None = None) -> None:
     """Refuse a flight of fewer than 2 samples, or whose simulation would take more than
     :data:`MAX_CONTROL_STEPS`.
@@ -74,7 +76,7 @@ def check_flyable(trace: FlightTrace, *, control_rate_hz: float = 1000.0,
 
 
 def fly(trace: FlightTrace, machine: Machine, *, cueing: str = DEFAULT_CUEING,
-        controller: str = "computed-torque", control_rate_hz: float = 1000.0,
+        controller: str = "computed-torque", control_rate_hz: float = CONTROL_RATE_HZ,
         cueing_params=None, progress: bool = False) -> FlyResult:
     """Fly ``trace`` on ``machine`` through the whole pipeline (see the module docstring).
 
