@@ -259,3 +259,17 @@ def test_an_event_file_cut_inside_a_character_or_garbled_still_replays(capsys, t
         capsys.readouterr().err
     out = json.loads(capsys.readouterr().out)
     assert out["ticks"] == 5
+
+
+def test_a_value_list_that_begins_with_a_minus_is_a_value_not_a_flag(capsys, tmp_path):
+    # argparse takes "-1,1,1" for an unknown flag (only a single number passes its test of a
+    # negative number) and printed its usage block; the value must reach the command.
+    fail(capsys, ["design", "--method", "lqr", "--q", "-1,1,1"], "--q -1,1,1",
+         "expected 3 weights >= 0")
+    tau = tmp_path / "tau.csv"
+    tau.write_text("t,tau_outer,tau_middle,tau_inner\n0,0,0,0\n0.1,0,0,0\n")
+    out = tmp_path / "traj.csv"
+    assert main(["simulate", "--torques", str(tau), "--out", str(out), "--q0", "-0.5,0,0.25",
+                 "--qd0", "-.1,0,0"]) == 0
+    first = out.read_text().splitlines()[1].split(",")
+    assert [float(v) for v in first[1:5]] == [-0.5, 0.0, 0.25, -0.1]

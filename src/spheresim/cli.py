@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -403,9 +404,27 @@ def _cli_words(command: str, message: str) -> str:
     return message
 
 
+# A value list that begins with a negative number (``--q0 -1,0,0``): argparse takes it for a
+# flag, since only a single number passes its negative-number test. No flag of ours begins with
+# a digit or a point, so such a word is always a value.
+_NEGATIVE_LIST = re.compile(r"^-\.?\d[^,]*(,[^,]*)+$")
+
+
+def _join_negative_lists(argv: list[str]) -> list[str]:
+    """``[..., "--q0", "-1,0,0", ...]`` → ``[..., "--q0=-1,0,0", ...]``, which argparse reads."""
+    out: list[str] = []
+    for word in argv:
+        if (out and _NEGATIVE_LIST.match(word) and out[-1].startswith("--")
+                and "=" not in out[-1]):
+            out[-1] = f"{out[-1]}={word}"
+        else:
+            out.append(word)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``spheresim`` program."""
-    args = _parser().parse_args(argv)
+    args = _parser().parse_args(_join_negative_lists(sys.argv[1:] if argv is None else argv))
     try:
         return args.func(args)
     except SpheresimError as exc:
