@@ -256,8 +256,10 @@ def test_replay_refuses_a_log_cut_inside_its_header(tmp_path, capsys):
 def test_replay_of_a_cut_off_log_plots_what_it_has(tmp_path, capsys):
     p = tmp_path / "run.csv"
     _log(p, 40, torn_tail=True)
-    assert main(["replay", str(p), "--out", str(tmp_path / "o"), "--json"]) == 0
-    s = json.loads(capsys.readouterr().out)
+    assert main(["replay", str(p), "--out", str(tmp_path / "o")]) == 0
+    said = capsys.readouterr().out  # the human summary says what the plots lack, as the JSON
+    assert "1 torn or malformed tick row skipped" in said and "no run_end event" in said
+    s = json.loads((tmp_path / "o" / "replay.json").read_text())
     assert s["ticks"] == 40 and s["skipped_rows"] == 1
     assert s["cut_off"] is True  # no run_end event: the run did not finish writing
     assert s["max_abs_rate_rad_s"]["phi"] == pytest.approx(0.039)

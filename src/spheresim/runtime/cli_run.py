@@ -449,4 +449,15 @@ def cmd_replay(args) -> int:
         print(json.dumps(summary, default=str))
     else:
         print(f"wrote {', '.join(summary['files'].values())} to {args.out}")
+        # What the plots lack, said where the user reads (before, only in the JSON).
+        n = summary["skipped_rows"]
+        if n:
+            print(f"note: {n} torn or malformed tick row{'s' if n != 1 else ''} skipped "
+                  "(a crash or a full disk while the log was written?)")
+        if summary["cut_off"]:
+            print("note: the log has no run_end event: the run was cut off, and is plotted up "
+                  "to its last complete tick")
+        if summary["missing_columns"]:
+            print(f"note: columns missing from the log, plotted as gaps: "
+                  f"{', '.join(summary['missing_columns'])}")
     return 0
