@@ -273,3 +273,21 @@ def test_a_value_list_that_begins_with_a_minus_is_a_value_not_a_flag(capsys, tmp
                  "--qd0", "-.1,0,0"]) == 0
     first = out.read_text().splitlines()[1].split(",")
     assert [float(v) for v in first[1:5]] == [-0.5, 0.0, 0.25, -0.1]
+
+
+@pytest.mark.parametrize("argv, names", [
+    (["run", "--duration", "5"], "the following arguments are required: --source"),
+    (["run", "--source", "csv:x.csv", "--controller", "pid"], "invalid choice: 'pid'"),
+    (["design", "--nope"], "unrecognized arguments: --nope"),
+    (["nope"], "invalid choice: 'nope'"),
+])
+def test_a_flag_argparse_refuses_is_one_line_too(capsys, argv, names):
+    # argparse printed its usage block (20 lines for run) above the line naming the mistake.
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1, lines
+    assert names in lines[0] and "--help" in lines[0]
+    assert lines[0].startswith(f"spheresim {argv[0]}: error: " if argv[0] != "nope"
+                               else "spheresim: error: ")

@@ -513,7 +513,9 @@ def test_run_refuses_an_offline_only_cueing_in_one_line_with_its_reason(capsys):
     with pytest.raises(SystemExit) as e:
         cli_parser().parse_args(["run", "--source", "csv:x.csv", "--cueing", "optimal"])
     assert e.value.code == 2
-    err = capsys.readouterr().err.strip().splitlines()[-1]
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1, lines  # (argparse's usage block above it is not printed)
+    err = lines[0]
     assert "'optimal' is offline only" in err and "stall a live flight" in err
     assert "spheresim fly" in err and "expected one of perceptual" in err
 

@@ -283,13 +283,22 @@ def _cmd_fly(args) -> int:
 _FORCE_HELP = "write into an existing, non-empty --out directory (its files are replaced)"
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser with one-line errors, as every other mistake gets: argparse prints
+    its whole usage block (20 lines for ``run``) above the line that names the mistake."""
+
+    def error(self, message: str):  # type: ignore[override]
+        """Print ``PROG: error: MESSAGE`` and where the flags are listed; exit 2."""
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
     # The choices come from the registries (controllers: no numerics imported; cueing modes:
     # the cueing package's CUEING_MODES).
     from .control.registry import CONTROLLERS, design_methods
     from .cueing import CUEING_MODES
 
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="spheresim",
         description="Spherical flight simulators: model, controllers, motion cueing, real-time "
                     "loop.")
@@ -365,6 +374,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--out", help="directory for the plots of Figs. 4.8-4.11")
     e.add_argument("--force", action="store_true", help=_FORCE_HELP)
     e.set_defaults(func=_cmd_pendulum)
+    p.set_defaults(_commands=sub.choices)  # (main names a command's own flags' mistakes)
     return p
 
 
@@ -424,7 +434,11 @@ def _join_negative_lists(argv: list[str]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``spheresim`` program."""
-    args = _parser().parse_args(_join_negative_lists(sys.argv[1:] if argv is None else argv))
+    parser = _parser()
+    args, extra = parser.parse_known_args(
+        _join_negative_lists(sys.argv[1:] if argv is None else argv))
+    if extra:  # said by the command's parser, whose --help lists its flags
+        args._commands[args.command].error(f"unrecognized arguments: {' '.join(extra)}")
     try:
         return args.func(args)
     except SpheresimError as exc:
