@@ -237,6 +237,30 @@ def test_a_sweeps_bad_machine_value_is_named_by_its_parameter_not_a_scratch_file
     assert "variant.toml" not in line
 
 
+def test_a_sweeps_bad_machine_value_is_found_before_the_first_design_runs(tmp_path):
+    # Before, design 1 of 2 was flown and the sweep failed in its second chunk (on Dask: on
+    # a worker); the optimiser found a bad bound when its population reached it.
+    from spheresim.errors import InputError
+    from spheresim.pipeline.sweep import LocalExecutor, load_sweep_config, optimize, run_sweep
+
+    class Counting(LocalExecutor):
+        calls = 0
+
+        def map(self, fn, items, *, on_done=None):
+            Counting.calls += len(items)
+            return super().map(fn, items, on_done=on_done)
+
+    config = load_sweep_config(text='[base]\nchunk_size = 1\n[grid]\n'
+                                    '"machine.outer.gear_ratio" = [40, -1]\n'
+                                    '[scenarios]\nstep = true\n'
+                                    '[optimize.bounds]\n"machine.inner.gear_ratio" = [-2, 30]\n')
+    with pytest.raises(InputError, match="machine.outer.gear_ratio = -1"):
+        run_sweep(config, executor=Counting())
+    with pytest.raises(InputError, match="machine.inner.gear_ratio = -2"):
+        optimize(config, executor=Counting())
+    assert Counting.calls == 0
+
+
 def test_a_directory_named_like_an_output_file_is_refused_before_the_flight(capsys, tmp_path,
                                                                             good_csv):
     """With --force it crashed writing trace.csv, after the whole flight."""

@@ -689,6 +689,17 @@ class SweepResult:
     executor: str
 
 
+def check_machines(config: SweepConfig, rows: Sequence[dict]) -> None:
+    """Build the machine of every design in ``rows`` (as :func:`evaluate_chunk` names it, so
+    that a local sweep reuses it): a value the machine file refuses is an InputError before
+    the first run, not minutes into the sweep (or on a Dask worker)."""
+    base = _base_machine(config)
+    for row in rows:
+        mo, _, _ = _split({k: v for k, v in row.items() if k != "design"})
+        if mo:
+            machine_variant(base, mo, config.motors, name=f"{base.name} design {row['design']}")
+
+
 def run_sweep(config: SweepConfig, *, executor=None, progress: bool = False) -> SweepResult:
     """Run every design of :func:`design_table` in chunks of ``config.chunk_size`` through
     ``executor`` (default :class:`LocalExecutor`), with a rich progress bar if asked."""
@@ -696,6 +707,7 @@ def run_sweep(config: SweepConfig, *, executor=None, progress: bool = False) -> 
 
     executor = executor or LocalExecutor()
     rows = design_table(config)
+    check_machines(config, rows)
     chunks = [rows[i:i + config.chunk_size] for i in range(0, len(rows), config.chunk_size)]
     t0 = time.perf_counter()
     with Progress(disable=not progress, transient=True) as bar:
@@ -857,6 +869,10 @@ def optimize(config: SweepConfig, *, executor=None) -> OptimizeResult:
     if not config.bounds:
         raise InputError("[optimize.bounds]: expected at least one parameter to optimise")
     executor = executor or LocalExecutor()
+    # The bounds' two corners: a machine value the machine file refuses at either end is said
+    # before the first generation.
+    check_machines(config, [{"design": 0, **{k: b[i] for k, b in config.bounds.items()}}
+                            for i in (0, 1)])
     obj = SweepObjective(config)
     t0 = time.perf_counter()
     res = differential_evolution(obj, list(config.bounds.values()), maxiter=config.maxiter,
