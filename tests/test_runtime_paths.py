@@ -302,6 +302,9 @@ def test_a_failed_plan_estops_with_its_reason(machine):
 
 @settings(max_examples=40, deadline=None)
 @given(v=unit3, a=unit3, w=unit3)
+# (found by hypothesis: at the rate limit, still accelerating, the braking jerk is ~5,700 rad/s³
+# and the trapezoid rule's own error reached 2.3e-3 rad/s, above a fixed 2e-3)
+@example(v=[0.998046875, 0.0, 0.0], a=[1.0, 0.0, 0.0], w=[0.0, 0.0, 0.0])
 def test_soft_start_from_a_moving_anchor_starts_in_its_state_and_joins_the_live(sup, v, a, w):
     lim = sup.limits
     q0 = np.array([0.3, -0.2, 1.0])
@@ -327,8 +330,13 @@ def test_soft_start_from_a_moving_anchor_starts_in_its_state_and_joins_the_live(
     qdd = np.array([o[2] for o in out])
     np.testing.assert_allclose(q[-1], live(ts[-1])[0], atol=1e-12)
     dt = ts[1] - ts[0]
-    # rate and acceleration are the derivatives of the angle and the rate (no jumps)
-    np.testing.assert_allclose(np.diff(q, axis=0) / dt, 0.5 * (qd[1:] + qd[:-1]), atol=2e-3)
+    # rate and acceleration are the derivatives of the angle and the rate (no jumps): the
+    # angle's step against the trapezoid of the rates, to within that rule's error for the
+    # path's jerk J, J dt² / 12 (Peano), J taken from the accelerations as twice their largest
+    # change per sample (a mean over the sample); an angle jump of 1e-5 rad still fails it
+    jerk = np.abs(np.diff(qdd, axis=0)).max() / dt
+    np.testing.assert_allclose(np.diff(q, axis=0) / dt, 0.5 * (qd[1:] + qd[:-1]),
+                               atol=1e-4 + 2 * jerk * dt**2 / 12)
     # (to within the acceleration's change over a sample: the braking jerk can be high when the
     # anchor starts at the rate limit, still accelerating)
     jb = braking_jerk(v0, a0, sup.brake_limits)
