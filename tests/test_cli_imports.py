@@ -41,3 +41,18 @@ def test_the_real_time_loop_imports_no_gain_design_library():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=120, check=True).stdout.split()
     assert out[-1] == "True"
+
+
+def test_the_parser_imports_no_numba_and_numba_gets_the_closure_keyed_cache_when_it_comes():
+    # Importing numba took ~0.8 s of every `spheresim --help` (spheresim's __init__ put the
+    # cache's locators in place, and the structure command's parser sat beside the analysis);
+    # the locators must still be in front of numba's before any law is compiled.
+    code = ("import sys; from spheresim.cli import _parser; _parser(); "
+            "print('numba' in sys.modules); from spheresim.model import kernel; "
+            "from numba.core.caching import CacheImpl; "
+            "print(CacheImpl._locator_classes[0].__name__, "
+            "type(kernel.rk4_inplace._cache._impl._locator).__name__)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True).stdout.split()
+    assert out[-3:] == ["False", "ClosureUserProvidedCacheLocator", out[-1]]
+    assert out[-1].startswith("Closure"), out  # the law's cache is keyed on its closure

@@ -21,8 +21,11 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import importlib.abc
+import importlib.machinery
 import os
 import re
+import sys
 import warnings
 from pathlib import Path
 
@@ -116,20 +119,55 @@ def closure_stamp(py_file: str) -> str:
     return h.hexdigest()
 
 
-def install(root: str | os.PathLike) -> bool:
+def install(root: str | os.PathLike) -> None:
     """Key numba's cache of every function defined in a file under ``root`` (a package
-    directory) on the sources it imports (see the module's docstring). Returns False, with a
-    warning, where numba's locators are not as expected (numba's default behaviour stays)."""
+    directory) on the sources it imports (see the module's docstring).
+
+    If numba is not imported yet, the locators are put in place the moment it is (its
+    ``numba.core.caching`` module, which numba imports with itself, before any function can be
+    compiled or decorated): importing numba takes ~0.7 s, which a command that compiles nothing
+    (``spheresim --help``, a refused flag) need not pay. Where numba's locators are not as
+    expected, a warning says so and numba's behaviour stays."""
     r = Path(root).resolve()
     if r not in _ROOTS:
         _ROOTS.append(r)
+    caching = sys.modules.get("numba.core.caching")
+    if caching is not None:
+        _put_locators(caching)
+    elif not any(isinstance(f, _AfterCachingImport) for f in sys.meta_path):
+        sys.meta_path.insert(0, _AfterCachingImport())
+
+
+class _AfterCachingImport(importlib.abc.MetaPathFinder):
+    """An import hook that runs :func:`_put_locators` right after ``numba.core.caching`` is
+    executed, then removes itself (Python has no public post-import hook)."""
+
+    def find_spec(self, fullname, path, target=None):
+        """The normal spec of ``numba.core.caching``, its loader wrapped; None for others."""
+        if fullname != "numba.core.caching":
+            return None
+        sys.meta_path.remove(self)
+        spec = importlib.machinery.PathFinder.find_spec(fullname, path)
+        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+            return spec  # pragma: no cover - a numba installed in a way we do not know
+        loader_exec = spec.loader.exec_module
+
+        def exec_module(module):
+            loader_exec(module)
+            _put_locators(module)
+
+        spec.loader.exec_module = exec_module
+        return spec
+
+
+def _put_locators(caching) -> bool:
+    """Put the closure-keyed locators in front of numba's own (once)."""
     try:
-        from numba.core import caching
         bases = (caching.UserProvidedCacheLocator, caching.InTreeCacheLocator,
                  caching.UserWideCacheLocator)
         impl = caching.CacheImpl
         classes = impl._locator_classes  # noqa: SLF001 - numba has no public hook for it
-    except (ImportError, AttributeError) as exc:  # pragma: no cover - a numba we do not know
+    except AttributeError as exc:  # pragma: no cover - a numba we do not know
         warnings.warn(f"spheresim: numba's cache keeps only the function's own file as its "
                       f"key ({exc}); delete __pycache__/*.nbi after editing a compiled law",
                       RuntimeWarning, stacklevel=2)
@@ -151,5 +189,5 @@ def install(root: str | os.PathLike) -> bool:
 
     ours = [type(f"Closure{b.__name__}", (_Stamped, b), {"__module__": __name__})
             for b in bases]
-    classes[0:0] = ours  # type: ignore[assignment]
+    classes[0:0] = ours
     return True

@@ -9,6 +9,7 @@ import math
 import re
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 from .errors import SpheresimError
 
@@ -283,11 +284,19 @@ def _cmd_fly(args) -> int:
 _FORCE_HELP = "write into an existing, non-empty --out directory (its files are replaced)"
 
 
+def _cmd_structure(args) -> int:
+    # (the parser is here, not beside the analysis: that imports numba and PyNite, ~1 s of
+    # every `spheresim --help`)
+    from .model.structure.run import cmd_structure
+
+    return cmd_structure(args)
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse's parser with one-line errors, as every other mistake gets: argparse prints
     its whole usage block (20 lines for ``run``) above the line that names the mistake."""
 
-    def error(self, message: str):  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         """Print ``PROG: error: MESSAGE`` and where the flags are listed; exit 2."""
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
@@ -366,15 +375,27 @@ def _parser() -> argparse.ArgumentParser:
 
     add_run_parser(sub)
     add_replay_parser(sub)
-    from .model.structure.run import add_structure_parser
-    add_structure_parser(sub)
+    s = sub.add_parser("structure", help="the rings' structure: thesis Chapter 3 case, third "
+                                         "belt, modes, loads of a flight")
+    s.add_argument("--machine", default="as-built", help="preset name or TOML path")
+    s.add_argument("--maneuver", help="fly this library maneuver (or 'all' of them) and load "
+                                      "the rings with it")
+    s.add_argument("--trace", help="trace.csv of a spheresim fly run to load the rings with")
+    s.add_argument("--out", required=True, help="output directory")
+    s.add_argument("--segments", type=int, default=48,
+                   help="beam elements per great-circle belt (multiple of 4)")
+    s.add_argument("--json", action="store_true", help="print results.json to stdout")
+    s.add_argument("--force", action="store_true",
+                   help="write into an existing, non-empty --out directory (its files are "
+                        "replaced)")
+    s.set_defaults(func=_cmd_structure)
 
     e = sub.add_parser("pendulum", help="the thesis' elastic pendulum example (Section 4.2.1)")
     e.add_argument("--json", action="store_true", help="print the extrema as JSON")
     e.add_argument("--out", help="directory for the plots of Figs. 4.8-4.11")
     e.add_argument("--force", action="store_true", help=_FORCE_HELP)
     e.set_defaults(func=_cmd_pendulum)
-    p.set_defaults(_commands=sub.choices)  # (main names a command's own flags' mistakes)
+    p.set_defaults(commands=sub.choices)  # (main names a command's own flags' mistakes)
     return p
 
 
@@ -438,7 +459,7 @@ def main(argv: list[str] | None = None) -> int:
     args, extra = parser.parse_known_args(
         _join_negative_lists(sys.argv[1:] if argv is None else argv))
     if extra:  # said by the command's parser, whose --help lists its flags
-        args._commands[args.command].error(f"unrecognized arguments: {' '.join(extra)}")
+        args.commands[args.command].error(f"unrecognized arguments: {' '.join(extra)}")
     try:
         return args.func(args)
     except SpheresimError as exc:

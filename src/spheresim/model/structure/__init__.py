@@ -16,7 +16,7 @@ from .analysis import (
     with_structure,
 )
 from .frame import RING_AXES, BoxSection, RingFrame, build_model, ring_frame, ring_frames
-from .run import add_structure_parser, read_trace, run_structure
+from .run import read_trace, run_structure
 
 __all__ = [
     "RING_AXES",
@@ -25,7 +25,6 @@ __all__ = [
     "FlightStructure",
     "RingFrame",
     "StaticCase",
-    "add_structure_parser",
     "build_model",
     "calibrate_belt_width",
     "control_bandwidth_hz",

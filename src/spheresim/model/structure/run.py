@@ -4,7 +4,6 @@ results.json and pictures."""
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 from pathlib import Path
@@ -27,7 +26,7 @@ from .analysis import (
 )
 from .frame import ring_structure
 
-__all__ = ["add_structure_parser", "read_trace", "run_structure"]
+__all__ = ["cmd_structure", "read_trace", "run_structure"]
 
 #: Parts in the thesis' order (Tables 3.2, 3.3).
 PARTS = ("inner", "middle", "outer")
@@ -546,26 +545,8 @@ def _report(res: dict, machine: Machine) -> str:
     return "\n".join(lines) + "\n"
 
 
-def add_structure_parser(sub) -> argparse.ArgumentParser:
-    """Add the ``structure`` subcommand to ``sub`` (an argparse subparsers object)."""
-    s = sub.add_parser("structure", help="the rings' structure: thesis Chapter 3 case, third "
-                                         "belt, modes, loads of a flight")
-    s.add_argument("--machine", default="as-built", help="preset name or TOML path")
-    s.add_argument("--maneuver", help="fly this library maneuver (or 'all' of them) and load "
-                                      "the rings with it")
-    s.add_argument("--trace", help="trace.csv of a spheresim fly run to load the rings with")
-    s.add_argument("--out", required=True, help="output directory")
-    s.add_argument("--segments", type=int, default=48,
-                   help="beam elements per great-circle belt (multiple of 4)")
-    s.add_argument("--json", action="store_true", help="print results.json to stdout")
-    s.add_argument("--force", action="store_true",
-                   help="write into an existing, non-empty --out directory (its files are "
-                        "replaced)")
-    s.set_defaults(func=_cmd_structure)
-    return s
-
-
-def _cmd_structure(args) -> int:
+def cmd_structure(args) -> int:
+    """Run ``spheresim structure`` from parsed arguments (its parser is in spheresim.cli)."""
     res = run_structure(args.machine, Path(args.out), maneuver=args.maneuver, trace=args.trace,
                         segments_per_belt=args.segments, progress=not args.json,
                         force=args.force)
