@@ -22,7 +22,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import importlib.abc
-import importlib.machinery
+import importlib.util
 import os
 import re
 import sys
@@ -147,9 +147,13 @@ class _AfterCachingImport(importlib.abc.MetaPathFinder):
         if fullname != "numba.core.caching":
             return None
         sys.meta_path.remove(self)
-        spec = importlib.machinery.PathFinder.find_spec(fullname, path)
+        spec = importlib.util.find_spec(fullname)  # by the other finders, whichever has it
         if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
-            return spec  # pragma: no cover - a numba installed in a way we do not know
+            warnings.warn(f"spheresim: numba.core.caching is loaded in a way spheresim does "
+                          f"not know ({spec!r}); numba's cache keeps only the function's own "
+                          "file as its key: delete __pycache__/*.nbi after editing a compiled "
+                          "law", RuntimeWarning, stacklevel=2)
+            return spec
         loader_exec = spec.loader.exec_module
 
         def exec_module(module):
