@@ -446,7 +446,7 @@ def _join_negative_lists(argv: list[str]) -> list[str]:
     out: list[str] = []
     for word in argv:
         if (out and _NEGATIVE_LIST.match(word) and out[-1].startswith("--")
-                and "=" not in out[-1]):
+                and len(out[-1]) > 2 and "=" not in out[-1]):  # (not after a bare "--")
             out[-1] = f"{out[-1]}={word}"
         else:
             out.append(word)
