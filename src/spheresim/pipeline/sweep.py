@@ -689,15 +689,19 @@ class SweepResult:
     executor: str
 
 
-def check_machines(config: SweepConfig, rows: Sequence[dict]) -> None:
+def check_machines(config: SweepConfig, rows: Sequence[dict], *,
+                   on_done: Callable | None = None) -> None:
     """Build the machine of every design in ``rows`` (as :func:`evaluate_chunk` names it, so
-    that a local sweep reuses it): a value the machine file refuses is an InputError before
-    the first run, not minutes into the sweep (or on a Dask worker)."""
+    that a local sweep reuses it; ~15 ms each), calling ``on_done()`` after each: a value the
+    machine file refuses is an InputError before the first run, not minutes into the sweep
+    (or on a Dask worker)."""
     base = _base_machine(config)
     for row in rows:
         mo, _, _ = _split({k: v for k, v in row.items() if k != "design"})
         if mo:
             machine_variant(base, mo, config.motors, name=f"{base.name} design {row['design']}")
+        if on_done:
+            on_done()
 
 
 def run_sweep(config: SweepConfig, *, executor=None, progress: bool = False) -> SweepResult:
@@ -707,10 +711,11 @@ def run_sweep(config: SweepConfig, *, executor=None, progress: bool = False) -> 
 
     executor = executor or LocalExecutor()
     rows = design_table(config)
-    check_machines(config, rows)
     chunks = [rows[i:i + config.chunk_size] for i in range(0, len(rows), config.chunk_size)]
     t0 = time.perf_counter()
     with Progress(disable=not progress, transient=True) as bar:
+        check = bar.add_task(f"sweep: the machines of {len(rows)} designs", total=len(rows))
+        check_machines(config, rows, on_done=lambda: bar.advance(check))
         task = bar.add_task(f"sweep: {len(rows)} designs ({executor.name})", total=len(chunks))
         parts = executor.map(_ChunkTask(config), chunks,
                              on_done=lambda: bar.advance(task))
