@@ -326,6 +326,7 @@ def test_bad_params_object_is_refused():
         MpcCueing(object())  # type: ignore[arg-type]
 
 
+@pytest.mark.slow  # a whole fly process (~15 s); the mode's blocks are tested above
 def test_fly_cli_flies_with_mpc_cueing_within_the_limits(tmp_path):
     out = tmp_path / "fly"
     r = subprocess.run([sys.executable, "-m", "spheresim.cli", "fly", "--maneuver",

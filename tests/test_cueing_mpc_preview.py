@@ -250,6 +250,7 @@ def test_joint_rates_and_accelerations_never_exceed_the_limits(rates, forces, ho
         qd_prev = cue.qd.copy()
 
 
+@pytest.mark.slow  # a whole fly process (~16 s); the live loop's flight of it stays default
 def test_fly_cli_flies_a_maneuver_with_the_flight_known(tmp_path):
     # The coordinated turn's first 4 s (its roll-in at 2 s), through the whole pipeline.
     out = tmp_path / "fly"

@@ -129,6 +129,7 @@ def test_outputs(local, tmp_path):
         assert pq.read_table(tmp_path / "designs.parquet").num_rows == 8
 
 
+@pytest.mark.slow  # a 2-process Dask cluster (~15 s in CI); the optimiser's twin is slow too
 def test_dask_gives_the_same_results(config, local, dask_executor):
     remote = run_sweep(config, executor=dask_executor)
     assert remote.executor == "dask"
@@ -141,6 +142,7 @@ def optimum(config):
     return optimize(config, executor=LocalExecutor())
 
 
+@pytest.mark.slow  # the optimiser's generations and its serial kernel's compilation (~30 s)
 def test_optimiser_finds_a_settling_time_within_its_bounds(optimum):
     a = optimum
     assert 0.6 <= a.x["controller.settling_time_s"] <= 1.6
