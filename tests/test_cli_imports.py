@@ -54,5 +54,5 @@ def test_the_parser_imports_no_numba_and_numba_gets_the_closure_keyed_cache_when
             "type(kernel.rk4_inplace._cache._impl._locator).__name__)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=120, check=True).stdout.split()
-    assert out[-3:] == ["False", "ClosureUserProvidedCacheLocator", out[-1]]
+    assert out[-3:-1] == ["False", "ClosureUserProvidedCacheLocator"]
     assert out[-1].startswith("Closure"), out  # the law's cache is keyed on its closure

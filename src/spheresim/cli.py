@@ -420,7 +420,6 @@ def _cli_words(command: str, message: str) -> str:
     always; a bare ``snake_case`` name too, unless the message is about a file's keys (a
     maneuver file's ``duration_s`` is its key, not ``--duration``); never inside a path or
     quotes (``.../jsbsim/aircraft``)."""
-    import re
 
     about_keys = re.search(r"\bkeys?\b", message) is not None
     for name, flag in _FLAGS.get(command, ()):

@@ -315,10 +315,9 @@ def cmd_run(args) -> int:
         check_token(args.command_token)
     from .supervisor import SupervisorConfig
 
-    if args.log is not None:  # ("" is refused by prepare_file, not taken for no log)
+    if args.log is not None:  # ("" is refused below, not taken for no log)
         # Before anything starts: an existing log is never overwritten without --force, and an
         # unwritable path is a one-line error, not a traceback after homing.
-        from ..errors import InputError
         from ..outputs import prepare_file
         from .log import events_path_for
 
