@@ -223,6 +223,25 @@ def test_design_refuses_a_flag_of_another_method_and_weights_that_give_no_feedba
     fail(capsys, ["design", *argv], *words)
 
 
+def test_the_design_commands_defaults_are_the_design_functions_own():
+    # The command keeps its own table of defaults (for its --help, without importing the
+    # design module); it must not drift from what the functions use when a flag is not given.
+    import inspect
+
+    from spheresim.cli import _DESIGN_FLAGS
+    from spheresim.control.design import PoleSpec, design_lqi, design_lqr
+
+    table = {flag: default for flag, default, _ in _DESIGN_FLAGS}
+    spec = PoleSpec()
+    assert (table["--overshoot-pct"], table["--settling-time-s"], table["--third-pole-factor"]) \
+        == (spec.overshoot_pct, spec.settling_time_s, spec.third_pole_factor)
+    for fn in (design_lqr, design_lqi):
+        p = inspect.signature(fn).parameters
+        assert tuple(float(v) for v in table["--q"].split(",")) == tuple(p["q_diag"].default)
+        assert table["--r"] == p["r"].default
+    assert table["--q-integral"] == inspect.signature(design_lqi).parameters["q_integral"].default
+
+
 def test_a_bad_command_port_is_named_before_anything_is_built(capsys):
     fail(capsys, ["run", "--source", "jsbsim:loop", "--estop-port", "-1"], "--estop-port -1",
          "0..65535")
