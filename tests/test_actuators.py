@@ -176,15 +176,66 @@ def test_every_controller_flies_a_servo_machine(bldc, controller):
     assert np.ptp(res.x[:, 2]) > 1.0 and np.abs(res.x[:, 5]).max() > 1.0  # it really rolled
 
 
-def test_runtime_refuses_servo_drives_it_cannot_limit(bldc):
-    # The real-time command limiter predicts DC-motor currents from voltages; a servo machine
-    # is refused with a message naming the key rather than limited wrongly.
-    from spheresim.errors import MachineError
-    from spheresim.runtime.limits import SafetyLimits
+def test_runtime_limiter_clips_a_servo_current_demand_and_only_slows_a_ring_beyond_its_rate(bldc):
+    # A servo's command is a current demand (A), which its current loop follows without
+    # overshoot: the limiter clips it to the target current, and beyond the rate limit lets
+    # only a demand through that slows the ring. Hand numbers from the machine file.
+    from spheresim.runtime.limits import CommandLimiter, SafetyLimits
 
-    with pytest.raises(MachineError, match=r"outer\.actuator\.type = 'bldc-servo'"):
-        SafetyLimits.from_machine(bldc)
-    SafetyLimits.from_machine(load_machine("as-built"))  # DC motors: accepted
+    lim = SafetyLimits.from_machine(bldc)
+    assert lim.servo.tolist() == [True, True, True]
+    i_max = 0.95 * min(39.73, 203.0 / 5.11)  # current margin x min(current limit, peak / Kt)
+    cl = CommandLimiter(lim, 1e-3)
+    zero = np.zeros(3)
+    out = cl.limit([100.0, -100.0, 10.0], zero, zero, zero)
+    np.testing.assert_allclose(out, [i_max, -i_max, 10.0])
+    assert cl.counts["current"] == 2
+    fast = lim.rate_rad_s * 1.05
+    out = cl.limit([10.0, -10.0, -10.0], zero, [fast[0], -fast[1], fast[2]], zero)
+    np.testing.assert_allclose(out, [0.0, 0.0, -10.0])  # pushing on is cut; braking passes
+    assert cl.counts["rate"] == 2
+    out = cl.limit([np.nan, np.inf, 1.0], zero, zero, zero)
+    np.testing.assert_allclose(out, [0.0, 0.0, 1.0])
+    dc = SafetyLimits.from_machine(load_machine("as-built"))
+    assert dc.servo.tolist() == [False, False, False]
+
+
+def test_sim_drive_brakes_a_turning_servo_machine_to_rest_within_the_current_limit(bldc):
+    # Zero current would let a servo's ring coast: the drive's braking loop stops it within
+    # the limiter's current, and holds it.
+    from spheresim.runtime.drives import SimDrive
+
+    d = SimDrive(bldc, qd0=[1.5, -1.5, 1.5])
+    d.tick(0.0)
+    d.brake()
+    i_peak = 0.0
+    for k in range(1, 1001):
+        d.tick(k * 1e-3)
+        i_peak = max(i_peak, float(np.abs(d.read().currents).max()))
+    fb = d.read()
+    assert np.abs(fb.rates).max() < 1e-6
+    assert i_peak <= 0.95 * 39.73 * (1 + 1e-9)
+    assert i_peak > 0.9 * 39.73 * 0.95  # it braked hard, not by friction
+
+
+def test_real_time_loop_flies_a_servo_machine_on_the_sim_drive_and_parks(bldc):
+    from test_runtime_io import trace
+
+    from spheresim.runtime import FakeClock, PacedTraceSource, RealTimeLoop, SupervisorConfig
+
+    cfg = SupervisorConfig(soft_start_s=0.3, home_rate_fraction=1.0, home_accel_fraction=0.5)
+    loop = RealTimeLoop(PacedTraceSource(trace(2.0)), bldc, rate_hz=500.0, clock=FakeClock(2e-3),
+                        cueing="attitude", supervisor_config=cfg, keyboard=False, record=True)
+    rep = loop.run(2.0)
+    assert rep.final_state == "parked", rep.to_json()
+    h = loop.history()
+    engaged = h["mode"] == "live"
+    assert engaged.sum() > 300
+    assert np.ptp(h["phi_rad"][engaged]) > 0.3  # it flew the trace's roll (0.13-0.49 rad)
+    for ring in ("theta", "psi", "phi"):  # and tracked its reference on current commands
+        assert np.abs(h[f"{ring}_rad"] - h[f"{ring}_ref_rad"])[engaged].max() < 0.01
+    for axis in ("outer", "middle", "inner"):
+        assert np.abs(h[f"i_{axis}_A"]).max() <= 39.73
 
 
 def test_compiled_controllers_fly_a_servo_machine_as_the_python_blocks(bldc):

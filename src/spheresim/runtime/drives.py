@@ -102,8 +102,8 @@ __all__ = [
     "STATUS_BRAKING", "STATUS_CURRENT_LIMIT", "STATUS_ENABLED", "STATUS_ESTOP_INPUT",
     "STATUS_FAULT", "STATUS_WATCHDOG", "Drive", "DriveError", "DriveFeedback",
     "LoopbackMotorController", "MAX_FEEDBACK_PER_READ", "SimDrive", "UdpMotorDrive",
-    "decode_command", "decode_feedback", "encode_command", "encode_feedback",
-    "feedback_tolerances",
+    "SERVO_BRAKE_FULL_AT_RAD_S", "decode_command", "decode_feedback", "encode_command",
+    "encode_feedback", "feedback_tolerances", "servo_brake_current",
 ]
 
 PROTOCOL_VERSION = 1
@@ -190,6 +190,18 @@ class Drive:
         return {}
 
 
+#: Ring rate (rad/s) at which a servo's braking loop gives its whole braking current.
+SERVO_BRAKE_FULL_AT_RAD_S = 0.2
+
+
+def servo_brake_current(qd_rad_s: np.ndarray, full_a: np.ndarray) -> np.ndarray:
+    """The current demand (A) of a servo drive braking its ring to rest and holding it there
+    (a speed loop onto zero, CiA 402 quick stop): opposite to the rate, proportional to it,
+    at most ``full_a``; full at :data:`SERVO_BRAKE_FULL_AT_RAD_S`. (A zero current would let a
+    servo's ring coast, where a DC motor's shorted winding brakes.)"""
+    return -np.clip(np.asarray(qd_rad_s) / SERVO_BRAKE_FULL_AT_RAD_S * full_a, -full_a, full_a)
+
+
 def _vec3_or_raise(name: str, v) -> np.ndarray:
     a = np.asarray(v, dtype=float)
     if a.shape != (3,):
@@ -223,7 +235,9 @@ class SimDrive(Drive):
     turning motor would carry more than the safety current limit (the torque limit over
     ``Kt``); there the drive's current loop holds the braking current at that limit (at every
     integration step, with the exact response of the winding). Plain zero volts stopped a ring
-    with 6 % more than the torque limit in the tests.
+    with 6 % more than the torque limit in the tests. A servo axis (``bldc-servo``) brakes with
+    :func:`servo_brake_current` within the limiter's current (a zero current would let it
+    coast).
     """
 
     def __init__(self, machine: Machine, *, q0=None, qd0=None, max_step_s: float = 2.5e-4,
@@ -264,9 +278,13 @@ class SimDrive(Drive):
             n = max(1, int(math.ceil(dt / self.max_step_s - 1e-9)))
             h = dt / n
             lim = self._brake_limiter(h)
+            servo = self._brake_limits.servo
+            full = self._brake_limits.current_A * self._brake_limits.current_margin
             for _ in range(n):
                 x = self.x
                 self._v = lim.limit((0.0, 0.0, 0.0), x[0:3], x[3:6], x[6:9])
+                if servo.any():
+                    self._v[servo] = servo_brake_current(x[3:6], full)[servo]
                 x[:] = self.plant.step(x, self._v, h, 1)
         self._t = float(t_s)
 

@@ -24,7 +24,9 @@ Two blocks, both stepped once per tick:
     ``e = exp(-h R / L)``, ``i(h) = e i + (1 - e) (V - Ke n qd) / R``, monotone over the tick),
     so the torque ``Kt i`` stays within the peak torque; where a measured rate is beyond the rate
     limit (or an angle beyond an angle limit), only a current that slows the ring down (pushes
-    it back) is allowed; finally the voltage limit. Non-finite commands become zero.
+    it back) is allowed; finally the voltage limit. Non-finite commands become zero. A
+    current-commanded servo axis (``bldc-servo``) gets its current demand clipped to the same
+    current, and the same rule beyond the rate and angle limits.
 
 :class:`SafetyLimits` holds the numbers, from the machine description with optional
 overrides (which may only lower them), and the tolerances beyond which a *measured* breach
@@ -97,6 +99,9 @@ class SafetyLimits:
     current_margin : float
         Fraction of the current limit the command limiter aims at (room for the rate changing
         within the tick).
+    servo : (3,) bool array
+        Per axis, whether it is a current-commanded servo (``bldc-servo``: its command is a
+        current demand, A) rather than a voltage-commanded DC motor.
     """
 
     rate_rad_s: np.ndarray
@@ -116,6 +121,7 @@ class SafetyLimits:
     current_tolerance: float = 0.05
     angle_tolerance_rad: float = math.radians(2.0)
     current_margin: float = 0.95
+    servo: np.ndarray = field(default_factory=lambda: np.zeros(3, dtype=bool))
     notes: dict = field(default_factory=dict, compare=False)
 
     @classmethod
@@ -139,15 +145,15 @@ class SafetyLimits:
             On a non-positive limit, a limit above the machine's (or the pilot's), angle limits
             that are not ordered, or tolerances out of range.
         MachineError
-            For an axis whose actuator is not a DC motor: the command limiter predicts the
-            current a voltage command makes, which a servo drive's current command does not
-            follow (refused rather than limited wrongly; docs/machines.md).
+            For an axis whose actuator type the command limiter does not know.
         """
         for axis, sphere in zip(AXES, machine.spheres, strict=True):
-            if sphere.actuator.type != "dc-motor":
+            if sphere.actuator.type not in ("dc-motor", "bldc-servo"):
                 raise MachineError(
                     f"{machine.name}: {axis}.actuator.type = {sphere.actuator.type!r}; the "
-                    "real-time runtime's limits take 'dc-motor' actuators only")
+                    "real-time runtime's limits take 'dc-motor' and 'bldc-servo' actuators")
+        servo = np.array([s.actuator.type == "bldc-servo" for s in machine.spheres])
+        servo.setflags(write=False)
         cap = axis_limits(machine, 1.0)
         pilot = machine.pilot
         rate_m = np.minimum(cap.rate_rad_s, np.asarray(pilot.rate_rad_s, float))
@@ -197,7 +203,7 @@ class SafetyLimits:
                    gear_ratio=machine.gear_ratios, rate_tolerance=float(rate_tolerance),
                    current_tolerance=float(current_tolerance),
                    angle_tolerance_rad=float(angle_tolerance_rad),
-                   current_margin=float(current_margin))
+                   current_margin=float(current_margin), servo=servo)
 
     @property
     def has_angle_limits(self) -> bool:
@@ -358,7 +364,8 @@ class CommandLimiter:
                "decay": np.exp(-h * limits.resistance / limits.inductance),
                "current_A": limits.current_A * limits.current_margin,
                "voltage_V": limits.voltage_V, "rate_rad_s": limits.rate_rad_s,
-               "angle_min_rad": limits.angle_min_rad, "angle_max_rad": limits.angle_max_rad}
+               "angle_min_rad": limits.angle_min_rad, "angle_max_rad": limits.angle_max_rad,
+               "servo": np.asarray(limits.servo, dtype=float)}
         #: The compiled law's parameters, rows :data:`~.rtcore.LIMITER_FIELDS`.
         self.params = np.ascontiguousarray([row[f] for f in rtcore.LIMITER_FIELDS],
                                            dtype=float)

@@ -18,7 +18,8 @@ and writes the rest. It ``fsync``\\ s every ``fsync_interval_s`` against a power
 Files
 -----
 ``PATH`` (CSV, header line, then a row per tick): :data:`COLUMNS`. Angles in rad, rates in
-rad/s, accelerations in rad/s², currents in A, voltages in V (the command after the limits),
+rad/s, accelerations in rad/s², currents in A, voltages in V (the command after the limits;
+for a servo axis its current demand, A, in the same columns),
 ``tick_us`` the tick's compute time up to its command to the drive. The source columns
 (:data:`SOURCE_COLUMNS`) are those of
 the sample the tick plays, the last accepted one (NaN before the first): its time, attitude in

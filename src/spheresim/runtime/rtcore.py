@@ -50,9 +50,11 @@ GUARD_FIELDS: tuple[str, ...] = ("vmax_rad_s", "amax_rad_s2", "lo_rad", "hi_rad"
                                  "tol_v_rad_s")
 #: Rows of the command limiter's parameters: R (ohm), Ke n (V s/rad, at the ring), the winding's
 #: decay over one tick exp(-h R / L), the target current (A), the voltage limit (V), the rate
-#: limit (rad/s), the angle limits (rad).
+#: limit (rad/s), the angle limits (rad), and 1 where the axis is a current-commanded servo
+#: (its command is a current demand, A; the winding rows are then unused).
 LIMITER_FIELDS: tuple[str, ...] = ("resistance", "emf_constant", "decay", "current_A",
-                                   "voltage_V", "rate_rad_s", "angle_min_rad", "angle_max_rad")
+                                   "voltage_V", "rate_rad_s", "angle_min_rad", "angle_max_rad",
+                                   "servo")
 #: The command limiter's counters (axis-ticks each limit bound), in order.
 LIMITER_COUNTS: tuple[str, ...] = ("voltage", "current", "rate", "angle", "non_finite")
 #: Rows of the measured-breach thresholds: rate (rad/s), current (A), lowest and highest
@@ -68,6 +70,7 @@ _L = {n: k for k, n in enumerate(LIMITER_FIELDS)}
 L_R, L_E, L_DECAY, L_I = _L["resistance"], _L["emf_constant"], _L["decay"], _L["current_A"]
 L_V, L_VMAX, L_LO, L_HI = _L["voltage_V"], _L["rate_rad_s"], _L["angle_min_rad"], \
     _L["angle_max_rad"]
+L_SERVO = _L["servo"]
 _C = {n: k for k, n in enumerate(LIMITER_COUNTS)}
 C_VOLTAGE, C_CURRENT, C_RATE, C_ANGLE, C_NONFINITE = (_C["voltage"], _C["current"], _C["rate"],
                                                       _C["angle"], _C["non_finite"])
@@ -129,6 +132,27 @@ def guard_step(gp: np.ndarray, gs: np.ndarray, h: float, req: np.ndarray,
 
 
 @nb.njit(cache=True)
+def _servo_limit(i_d: float, w: float, qj: float, vmax: float, lo_q: float, hi_q: float,
+                 i_max: float, counts: np.ndarray) -> float:
+    """One servo axis of :func:`command_limit`: the current demand ``i_d`` (A) within
+    ``+-i_max``; beyond the rate limit ``vmax`` or an angle limit, moving outwards, only a
+    demand that slows the ring (pushes it back)."""
+    lo, hi = -i_max, i_max
+    if w > vmax or (qj > hi_q and w >= 0.0):
+        hi = 0.0
+        if i_d > hi:
+            counts[C_RATE if w > vmax else C_ANGLE] += 1
+    elif w < -vmax or (qj < lo_q and w <= 0.0):
+        lo = 0.0
+        if i_d < lo:
+            counts[C_RATE if w < -vmax else C_ANGLE] += 1
+    if i_d > hi or i_d < lo:
+        counts[C_CURRENT] += 1
+        i_d = min(hi, max(lo, i_d))
+    return i_d
+
+
+@nb.njit(cache=True)
 def command_limit(cp: np.ndarray, v_cmd: np.ndarray, q: np.ndarray, qd: np.ndarray,
                   i: np.ndarray, out: np.ndarray, counts: np.ndarray) -> None:
     """The command limiter's law (:class:`~.limits.CommandLimiter`): the voltages (V) to send.
@@ -139,9 +163,14 @@ def command_limit(cp: np.ndarray, v_cmd: np.ndarray, q: np.ndarray, qd: np.ndarr
     an angle beyond an angle limit, moving outwards) only a current that slows it (pushes it
     back) is allowed; then the voltage limit. A non-finite command becomes zero.
 
+    A servo axis (row ``servo`` = 1) is commanded a current (A), which its drive's current loop
+    follows with a first-order lag (no overshoot): the demand is clipped to ``+-current_A``,
+    and beyond the rate (angle) limit only a demand that slows the ring (pushes it back) is
+    allowed; the drive's own voltage limit is its own.
+
     Parameters
     ----------
-    cp : (8, 3) array
+    cp : (9, 3) array
         Parameters, rows :data:`LIMITER_FIELDS`.
     v_cmd, q, qd, i : (3,) arrays
         The command (V), the measured angles (rad), rates (rad/s) and currents (A).
@@ -155,6 +184,10 @@ def command_limit(cp: np.ndarray, v_cmd: np.ndarray, q: np.ndarray, qd: np.ndarr
         if not math.isfinite(v):
             counts[C_NONFINITE] += 1
             v = 0.0
+        w, qj, vmax = qd[j], q[j], cp[L_VMAX, j]
+        if cp[L_SERVO, j] != 0.0:
+            out[j] = _servo_limit(v, w, qj, vmax, cp[L_LO, j], cp[L_HI, j], cp[L_I, j], counts)
+            continue
         e, R = cp[L_DECAY, j], cp[L_R, j]
         emf = cp[L_E, j] * qd[j]
         ij = i[j]
@@ -162,7 +195,6 @@ def command_limit(cp: np.ndarray, v_cmd: np.ndarray, q: np.ndarray, qd: np.ndarr
         k = R / (1.0 - e)
         v_lo = emf + k * (-cp[L_I, j] - e * ij)
         v_hi = emf + k * (cp[L_I, j] - e * ij)
-        w, qj, vmax = qd[j], q[j], cp[L_VMAX, j]
         if w > vmax or (qj > cp[L_HI, j] and w >= 0.0):
             cap = emf - k * e * ij  # end-of-tick current <= 0
             if cap < v_hi:
