@@ -120,12 +120,15 @@ def _allow_from(text: str | None) -> list[str]:
 
 def build_drive(spec: str, machine, *, rate_hz: float = 1000.0, jitter_s: float = 0.005,
                 allow_remote: bool = False, bind_host: str | None = None):
-    """The drive for ``--drive``: ``sim`` or ``udp://HOST:PORT``.
+    """The drive for ``--drive``: ``sim``, ``udp://HOST:PORT`` or
+    ``canopen://INTERFACE/CHANNEL[?nodes=1,2,3&bitrate=1000000]``.
 
-    For a UDP drive, ``jitter_s`` (``--drive-jitter-ms``) is how late the controller may
-    answer and still count as fresh (:func:`~.drives.feedback_tolerances` at the loop period
-    ``1 / rate_hz``); ``allow_remote`` lets it drive a controller off loopback; ``bind_host``
-    (``--drive-bind``) is the local address to bind.
+    For a UDP or CANopen drive, ``jitter_s`` (``--drive-jitter-ms``) is how late the
+    controllers may answer and still count as fresh (:func:`~.drives.feedback_tolerances` at
+    the loop period ``1 / rate_hz``); ``allow_remote`` lets the UDP drive talk to a controller
+    off loopback; ``bind_host`` (``--drive-bind``) is the local address it binds. The UDP
+    protocol carries volts, so it drives DC-motor machines only; the CANopen drive (CiA 402
+    torque mode) drives servo machines only (:mod:`.canopen_drive`).
     """
     from ..errors import InputError
     from .drives import SimDrive, UdpMotorDrive, feedback_tolerances
@@ -134,13 +137,28 @@ def build_drive(spec: str, machine, *, rate_hz: float = 1000.0, jitter_s: float 
         if bind_host is not None:
             raise InputError("--drive-bind applies to --drive udp://HOST:PORT only")
         return SimDrive(machine)
+    if spec.startswith("canopen:"):
+        from .canopen_drive import CanopenDrive, parse_canopen_spec
+
+        if bind_host is not None:
+            raise InputError("--drive-bind applies to --drive udp://HOST:PORT only")
+        kwargs = parse_canopen_spec(spec)
+        timeout_s, lag = feedback_tolerances(period_s=1.0 / rate_hz, jitter_s=jitter_s)
+        return CanopenDrive(machine, rate_hz=rate_hz, timeout_s=timeout_s, max_sync_lag=lag,
+                            **kwargs)
     try:
         parts = urlsplit(spec)
         port = parts.port
     except ValueError:
         parts, port = None, None
     if parts is None or parts.scheme != "udp" or not parts.hostname or port is None:
-        raise InputError(f"--drive {spec!r}: expected 'sim' or 'udp://HOST:PORT'")
+        raise InputError(f"--drive {spec!r}: expected 'sim', 'udp://HOST:PORT' or "
+                         "'canopen://INTERFACE/CHANNEL'")
+    servo = [s.actuator.type for s in machine.spheres if s.actuator.type != "dc-motor"]
+    if servo:
+        raise InputError(f"--drive {spec!r}: protocol v1 sends volts, and the machine's "
+                         f"actuators include {servo[0]!r} (a current command); expected a "
+                         "'dc-motor' machine, or --drive canopen:// for servo drives")
     timeout_s, lag = feedback_tolerances(period_s=1.0 / rate_hz, jitter_s=jitter_s)
     return UdpMotorDrive(parts.hostname, port, timeout_s=timeout_s, max_sequence_lag=lag,
                          allow_remote=allow_remote, bind_host=bind_host)
@@ -179,8 +197,11 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
                    help="jsbsim:MANEUVER, csv:PATH, fgnative://127.0.0.1:5550 or "
                         "xplane://HOST:PORT")
     p.add_argument("--machine", default="as-built", help="preset name or TOML path")
-    p.add_argument("--drive", default="sim", help="sim (simulated machine) or udp://HOST:PORT "
-                                                  "(motor controllers, protocol v1)")
+    p.add_argument("--drive", default="sim",
+                   help="sim (simulated machine), udp://HOST:PORT (motor controllers, protocol "
+                        "v1) or canopen://INTERFACE/CHANNEL[?nodes=1,2,3&bitrate=1000000] "
+                        "(CiA 402 servo drives, e.g. canopen://socketcan/can0; servo "
+                        "machines, --rate-hz 734 at most at 1 Mbit/s)")
     p.add_argument("--rate-hz", type=float, default=1000.0, help="loop rate (Hz)")
     p.add_argument("--duration", type=float,
                    help="run length (s); default the recording's length, or until quit")
@@ -202,8 +223,8 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--drive-bind", help="local address the UDP drive binds (default 127.0.0.1 "
                                         "for a controller on loopback, else the interface's)")
     p.add_argument("--drive-jitter-ms", type=float, default=5.0,
-                   help="how late the UDP drive's controller may answer and still count as "
-                        "fresh (ms; default 5)")
+                   help="how late the UDP or CANopen drive's controllers may answer and "
+                        "still count as fresh (ms; default 5)")
     p.add_argument("--drive-timeout-ms", type=float, default=20.0,
                    help="no fresh drive feedback for this long -> e-stop (ms; default 20; more "
                         "than the jitter tolerance plus one period)")

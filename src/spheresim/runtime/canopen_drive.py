@@ -1,0 +1,529 @@
+"""The CANopen drive: three CiA 402 servo drives (one per ring) in cyclic synchronous torque
+mode, over python-can and the ``canopen`` library (``--drive canopen://INTERFACE/CHANNEL``).
+
+Set-up (at open, over SDO, every answer checked; any mismatch is a :class:`~.drives.DriveError`
+naming the node, the object and the values):
+
+1. NMT pre-operational; device type 0x1000 must be a CiA 402 drive, 0x6502 must offer cyclic
+   synchronous torque;
+2. the drive's gear ratio 0x6091 must be the machine file's, and its rated torque over rated
+   current (0x6076 / 0x6075) the machine's torque constant within 2 %: the machine description
+   is what the controller was designed on, and a drive that disagrees with it would be driven
+   wrong;
+3. the drive's own torque limit 0x6072 is set to the machine's current limit (a second limit
+   behind the host's command limiter); quick stop option code 0x605A = 6 (stop and hold);
+   abort connection option code 0x6007 = 3 (a communication error is a quick stop); mode 0x6060
+   = 10 (cyclic synchronous torque), each read back;
+4. the PDOs of :mod:`.cia402` (RPDO1's event timer = ``command_deadline_ms``, the drive's own
+   watchdog); a fault is reset once (starting a run is the operator's act), then the drive is
+   switched on (SWITCHED ON: no torque yet, no deadline running while the loop starts); NMT
+   operational.
+
+Each tick :meth:`write` sends RPDO1 to every drive (controlword *enable operation*, or
+*shutdown* first from SWITCH ON DISABLED; target torque = the command, A, times the torque
+constant, in per mille of the rated torque), then one SYNC; :meth:`brake` sends *quick stop*
+instead. The drives answer each SYNC with TPDO1 and TPDO2, which the bus' listener thread
+decodes into one snapshot per node.
+
+Feedback is fresh (``ok``) when every node's two TPDOs came within ``timeout_s`` and answer a
+SYNC at most ``max_sync_lag`` behind the last one sent (CAN keeps the order, so the k-th frame
+of a COB-ID answers the k-th SYNC), and no COB-ID of ours came more often than SYNCs were sent
+in the last ``max_sync_lag + 1`` cycles. CAN frames carry no sender: a frame more than SYNCs
+sent is a second sender of that COB-ID (a forger, or a node with a clashing id), and the
+feedback is not trusted until the bus is clean again (the supervisor e-stops after
+``--drive-timeout-ms``). A position that jumps more than a quarter of a ring turn between two
+frames is rejected (``position_jump``), so the unwrapped angle cannot be shifted by a forged
+wrap of the 32-bit counter.
+
+Status (:data:`~.drives.STATUS_FAULT` etc.) from the statusword: fault or fault reaction ->
+fault; operation enabled -> enabled; quick stop active -> braking; internal limit -> current
+limit; and a drive that is not in OPERATION ENABLED although the host has asked for it for
+``2 max_sync_lag + 4`` cycles stopped by itself (its quick-stop input, its deadline, its STO):
+the e-stop-input bit, so the supervisor e-stops the whole machine.
+
+The bus is a closed segment: anything on it can send any COB-ID. Rate: the cyclic frames of
+three axes take :func:`~.cia402.bus_bits_per_cycle` bits per tick (about 1.1 ms at 1 Mbit/s), so
+the loop rate is refused above :func:`~.cia402.max_rate_hz` (80 % bus load; 734 Hz at 1 Mbit/s).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from typing import cast
+from urllib.parse import parse_qs, urlsplit
+
+import numpy as np
+
+from ..errors import InputError
+from ..model.machine import Machine
+from . import cia402
+from .canopen_device import require_servo_axes
+from .drives import (
+    STATUS_BRAKING,
+    STATUS_CURRENT_LIMIT,
+    STATUS_ENABLED,
+    STATUS_ESTOP_INPUT,
+    STATUS_FAULT,
+    Drive,
+    DriveError,
+    DriveFeedback,
+)
+
+__all__ = ["CanopenDrive", "parse_canopen_spec"]
+
+# The drive reports what fails in its own errors; the library's log records are left to an
+# application that configures logging (no last-resort printing of them on stderr).
+logging.getLogger("canopen").addHandler(logging.NullHandler())
+
+#: python-can interfaces the drive accepts (a real adapter, or the emulator's buses).
+INTERFACES = ("socketcan", "pcan", "kvaser", "ixxat", "vector", "slcan", "virtual",
+              "udp_multicast")
+_QUARTER_TURN = 0.25
+
+
+def parse_canopen_spec(spec: str) -> dict:
+    """``canopen://INTERFACE/CHANNEL[?nodes=1,2,3&bitrate=1000000]`` -> keyword arguments of
+    :class:`CanopenDrive` (``interface``, ``channel``, ``node_ids``, ``bitrate``).
+
+    Raises
+    ------
+    InputError
+        Naming the part that is wrong and what was expected.
+    """
+    expected = ("expected canopen://INTERFACE/CHANNEL[?nodes=1,2,3&bitrate=1000000], e.g. "
+                "canopen://socketcan/can0")
+    parts = urlsplit(spec)
+    channel = parts.path.lstrip("/")
+    if parts.scheme != "canopen" or not parts.netloc or not channel:
+        raise InputError(f"--drive {spec!r}: {expected}")
+    if parts.netloc not in INTERFACES:
+        raise InputError(f"--drive {spec!r}: interface {parts.netloc!r}; expected one of "
+                         f"{', '.join(INTERFACES)}")
+    query = parse_qs(parts.query, keep_blank_values=True)
+    unknown = sorted(set(query) - {"nodes", "bitrate"})
+    if unknown:
+        raise InputError(f"--drive {spec!r}: unknown option {unknown[0]!r}; expected nodes, "
+                         "bitrate")
+    out: dict = {"interface": parts.netloc, "channel": channel}
+    if "nodes" in query:
+        text = query["nodes"][-1]
+        try:
+            ids = tuple(int(n) for n in text.split(","))
+        except ValueError:
+            ids = ()
+        if len(ids) != 3 or len(set(ids)) != 3 or not all(1 <= n <= 127 for n in ids):
+            raise InputError(f"--drive {spec!r}: nodes={text!r}; expected three different node "
+                             "ids 1..127 (outer, middle, inner)")
+        out["node_ids"] = ids
+    if "bitrate" in query:
+        text = query["bitrate"][-1]
+        if not text.isdigit() or not 10_000 <= int(text) <= 1_000_000:
+            raise InputError(f"--drive {spec!r}: bitrate={text!r}; expected 10000..1000000 "
+                             "bit/s (CAN 2.0)")
+        out["bitrate"] = int(text)
+    return out
+
+
+class _Node:
+    """What the host knows of one drive."""
+
+    def __init__(self, node, axis: int) -> None:
+        self.node, self.axis = node, axis
+        self.inc_per_rad = 1.0
+        self.rated_torque_nm = 1.0
+        self.rated_current_a = 1.0
+        self.max_permille = 1000
+        # the listener's snapshot: (host time, SYNC index, unwrapped position, statusword,
+        # current permille) and (host time, SYNC index, velocity, torque permille)
+        self.tpdo1: tuple | None = None
+        self.tpdo2: tuple | None = None
+        self.raw_position: int | None = None
+        self.position = 0
+        self.seen: dict[int, int] = {}  # COB-ID -> the SYNC its last frame answered
+        self.emcy_code = 0
+
+
+class CanopenDrive(Drive):
+    """Three CiA 402 servo drives over CANopen (module docstring).
+
+    Parameters
+    ----------
+    machine : Machine
+        Its axes must be ``bldc-servo`` (the command is a current, A).
+    interface, channel : str
+        The python-can bus (:data:`INTERFACES`), e.g. ``"socketcan"``, ``"can0"``.
+    node_ids : three ints
+        Node ids of the outer, middle and inner drives.
+    bitrate : int
+        Bus bit rate (bit/s), for the adapter and the bus-load check.
+    rate_hz : float
+        The loop rate (one SYNC per tick); refused above :func:`~.cia402.max_rate_hz`.
+    timeout_s, max_sync_lag : float, int
+        Freshness of the feedback (:func:`~.drives.feedback_tolerances`).
+    command_deadline_ms : int
+        RPDO1's event timer: the drives quick-stop when no command came for this long.
+    wait_s : float
+        How long :meth:`read` may wait for the answers to the last SYNC (0: never block; a
+        lock-step peer in tests uses a few ms).
+    sdo_timeout_s : float
+        How long one set-up request may wait for the drive's answer.
+
+    Raises
+    ------
+    InputError
+        A machine with other actuators, a bad node id or a rate the bus cannot carry.
+    DriveError
+        The bus cannot be opened, a drive does not answer or disagrees with the machine.
+    """
+
+    def __init__(self, machine: Machine, *, interface: str, channel: str,
+                 node_ids=(1, 2, 3), bitrate: int = 1_000_000, rate_hz: float = 500.0,
+                 timeout_s: float = 0.007, max_sync_lag: int = 3,
+                 command_deadline_ms: int = 50, wait_s: float = 0.0,
+                 sdo_timeout_s: float = 0.5) -> None:
+        require_servo_axes(machine, f"--drive canopen://{interface}/{channel}")
+        limit = cia402.max_rate_hz(bitrate)
+        if not 0 < rate_hz <= limit:
+            raise InputError(
+                f"--rate-hz {rate_hz:g}: the CANopen drive's cyclic frames (three axes, "
+                f"{cia402.bus_bits_per_cycle()} bits a tick) need "
+                f"{100 * rate_hz / limit * 0.8:.0f} % of a {bitrate / 1e6:g} Mbit/s bus; "
+                f"expected at most {limit:.0f} Hz (80 % load), e.g. --rate-hz 500")
+        if not 1 <= int(command_deadline_ms) <= 65535:
+            raise InputError(f"command deadline {command_deadline_ms!r} ms; expected 1..65535")
+        try:
+            import canopen
+        except ImportError:
+            raise InputError("--drive canopen:// needs the canopen and python-can packages: "
+                             "pip install 'spheresim[canopen]'") from None
+        self._canopen = canopen
+        self.machine = machine
+        self.timeout_s, self.max_sync_lag, self.wait_s = float(timeout_s), int(max_sync_lag), \
+            float(wait_s)
+        self._kt = machine.motor_array("torque_constant")
+        self._sync = 0
+        self._enable_since: int | None = None
+        self._lock = threading.Lock()
+        self._answers = threading.Condition(self._lock)
+        self._duplicate_at = -(1 << 30)
+        self._answering = True
+        self._t0 = time.perf_counter()
+        self._last = DriveFeedback(np.zeros(3), np.zeros(3), np.zeros(3), 0.0, False)
+        self._closed = False
+        self.counts = {"syncs": 0, "rpdo_sent": 0, "tpdo_received": 0, "send_errors": 0,
+                       "stale_reads": 0}
+        self.rejected: dict[str, int] = {}
+        self.network = canopen.Network()
+        try:
+            self.network.connect(interface=interface, channel=channel, bitrate=bitrate,
+                                 receive_own_messages=False)
+        except Exception as exc:  # python-can raises per backend: CanError, OSError, ...
+            raise DriveError(f"--drive canopen://{interface}/{channel}: cannot open the bus: "
+                             f"{exc}") from exc
+        self.nodes: list[_Node] = []
+        try:
+            for axis, nid in enumerate(node_ids):
+                node = canopen.BaseNode402(int(nid), cia402.axis_dictionary())
+                node.sdo.RESPONSE_TIMEOUT = float(sdo_timeout_s)
+                node.sdo.MAX_RETRIES = 1  # one attempt (the library counts attempts)
+                self.network.add_node(node)
+                self.nodes.append(_Node(node, axis))
+            for n in self.nodes:
+                self._set_up(n, command_deadline_ms)
+            self.network.nmt.state = "OPERATIONAL"
+        except BaseException:
+            self.network.disconnect()
+            raise
+
+    # -- set-up ----------------------------------------------------------------------------
+    def _sdo(self, n: _Node, index: int, sub: int | None = None, value: int | None = None):
+        """Read (``value`` None) or write-and-read-back one object of node ``n``."""
+        from canopen.sdo.exceptions import SdoCommunicationError, SdoError
+
+        obj = n.node.sdo[index] if sub is None else n.node.sdo[index][sub]
+        name = f"0x{index:04X}" + ("" if sub is None else f":{sub}")
+        try:
+            if value is not None:
+                obj.raw = value
+            got = obj.raw
+        except SdoCommunicationError as exc:
+            raise DriveError(f"CANopen node {n.node.id} ({self._axis_name(n)} ring): object "
+                             f"{name}: {exc} (expected a drive with node id {n.node.id} on "
+                             "this bus, powered, at the bus' bit rate)") from exc
+        except SdoError as exc:
+            raise DriveError(f"CANopen node {n.node.id} ({self._axis_name(n)} ring): object "
+                             f"{name}: {exc}") from exc
+        if value is not None and got != value:
+            raise DriveError(f"CANopen node {n.node.id}: object {name} reads back {got}, "
+                             f"written {value}")
+        return got
+
+    @staticmethod
+    def _axis_name(n: _Node) -> str:
+        return ("outer", "middle", "inner")[n.axis]
+
+    def _refuse(self, n: _Node, what: str) -> None:
+        raise DriveError(f"CANopen node {n.node.id} ({self._axis_name(n)} ring): {what}")
+
+    def _set_up(self, n: _Node, deadline_ms: int) -> None:
+        node, j, m = n.node, n.axis, self.machine
+        node.nmt.state = "PRE-OPERATIONAL"
+        device = self._sdo(n, 0x1000)
+        if device & 0xFFFF != cia402.DEVICE_TYPE_SERVO & 0xFFFF:
+            self._refuse(n, f"device type 0x{device:08X} is not a CiA 402 drive (0x....0192)")
+        if not self._sdo(n, 0x6502) & cia402.SUPPORTED_CST:
+            self._refuse(n, "does not offer cyclic synchronous torque mode (0x6502 bit 9)")
+        motor_revs, shaft_revs = self._sdo(n, 0x6091, 1), self._sdo(n, 0x6091, 2)
+        gear = m.gear_ratios[j]
+        if shaft_revs == 0 or abs(motor_revs / shaft_revs - gear) > 1e-6 * gear:
+            self._refuse(n, f"gear ratio 0x6091 = {motor_revs}/{shaft_revs}; the machine file's "
+                            f"is {gear:g} motor turns per ring turn")
+        increments, revs = self._sdo(n, 0x608F, 1), self._sdo(n, 0x608F, 2)
+        if increments == 0 or revs == 0:
+            self._refuse(n, f"encoder resolution 0x608F = {increments}/{revs}")
+        n.inc_per_rad = increments / revs * gear / (2 * math.pi)
+        rated_ma, rated_mnm = self._sdo(n, 0x6075), self._sdo(n, 0x6076)
+        kt = self._kt[j]
+        if rated_ma == 0 or abs(rated_mnm / rated_ma - kt) > 0.02 * kt:
+            self._refuse(n, f"rated torque / rated current (0x6076 / 0x6075) = {rated_mnm} "
+                            f"mN·m / {rated_ma} mA; "
+                            f"the machine file's torque constant is {kt:g} N·m/A (within 2 %)")
+        n.rated_torque_nm, n.rated_current_a = rated_mnm / 1000.0, rated_ma / 1000.0
+        limit_nm = kt * min(m.motor_array("current_limit")[j],
+                            m.motor_array("peak_torque")[j] / kt)
+        n.max_permille = min(65535, int(1000.0 * limit_nm / n.rated_torque_nm))
+        self._sdo(n, 0x6072, value=n.max_permille)
+        self._sdo(n, 0x605A, value=cia402.QUICK_STOP_HOLD)
+        self._sdo(n, 0x6007, value=cia402.ABORT_CONNECTION_QUICK_STOP)
+        self._sdo(n, 0x6071, value=0)
+        self._sdo(n, 0x6060, value=cia402.MODE_CST)
+        if self._sdo(n, 0x6061) != cia402.MODE_CST:
+            self._refuse(n, "mode of operation display 0x6061 is not 10 (cyclic synchronous "
+                            "torque)")
+        try:
+            self._map_pdos(n, deadline_ms)
+        except self._canopen.sdo.exceptions.SdoError as exc:
+            self._refuse(n, f"PDO configuration refused: {exc}")
+        state = cia402.state_name(self._sdo(n, 0x6041))
+        if state in ("FAULT", "FAULT REACTION ACTIVE"):
+            self._sdo_controlword(n, 0)
+            self._sdo_controlword(n, cia402.CW_FAULT_RESET)
+        # Switched on, not enabled: the first command enables (no torque, and no command
+        # deadline running, until the loop drives).
+        for cw, want in ((cia402.CW_SHUTDOWN, "READY TO SWITCH ON"),
+                         (cia402.CW_SWITCH_ON, "SWITCHED ON")):
+            self._sdo_controlword(n, cw)
+            state = cia402.state_name(self._sdo(n, 0x6041))
+            if state != want:
+                code = self._sdo(n, 0x603F)
+                self._refuse(n, f"controlword 0x{cw:04X} left the drive in {state} (expected "
+                                f"{want}; error code 0x603F = 0x{code:04X})")
+
+    def _sdo_controlword(self, n: _Node, cw: int) -> None:
+        from canopen.sdo.exceptions import SdoError
+
+        try:
+            n.node.sdo[0x6040].raw = cw
+        except SdoError as exc:
+            self._refuse(n, f"controlword 0x6040 = 0x{cw:04X}: {exc}")
+
+    def _map_pdos(self, n: _Node, deadline_ms: int) -> None:
+        node, nid = n.node, n.node.id
+        node.rpdo.read()
+        node.tpdo.read()
+        layout = ((node.rpdo[1], 0x200, (0x6040, 0x6071), deadline_ms),
+                  (node.tpdo[1], 0x180, (0x6041, 0x6064, 0x6078), None),
+                  (node.tpdo[2], 0x280, (0x606C, 0x6077), None))
+        for pdo_map in list(node.rpdo.values()) + list(node.tpdo.values()):
+            if all(pdo_map is not used for used, *_ in layout):
+                pdo_map.enabled = False
+                pdo_map.save()
+        for pdo_map, base, objects, event_timer in layout:
+            pdo_map.clear()
+            for index in objects:
+                pdo_map.add_variable(index)
+            pdo_map.cob_id, pdo_map.trans_type, pdo_map.enabled = base + nid, 1, True
+            pdo_map.event_timer = event_timer
+            pdo_map.save()
+        node.tpdo[1].add_callback(lambda m, n=n: self._on_tpdo1(n, m))
+        node.tpdo[2].add_callback(lambda m, n=n: self._on_tpdo2(n, m))
+        node.emcy.add_callback(lambda e, n=n: self._on_emcy(n, e))
+        self._rpdo = getattr(self, "_rpdo", []) + [(node.rpdo[1], node.rpdo[1][0x6040],
+                                                   node.rpdo[1][0x6071])]
+
+    # -- the listener thread ---------------------------------------------------------------
+    def _count(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+    def _frame(self, n: _Node, pdo_map, size: int) -> int | None:
+        """Common checks of a TPDO: its size, and no more frames of its COB-ID than SYNCs
+        sent. Returns the SYNC it answers (CAN keeps the order: the k-th frame answers the
+        k-th SYNC; answers more than ``max_sync_lag + 1`` SYNCs overdue are written off), or
+        None for a rejected frame."""
+        self.counts["tpdo_received"] += 1
+        if len(pdo_map.data) != size:
+            self._count("size")
+            return None
+        cob = pdo_map.cob_id
+        answered = max(n.seen.get(cob, 0), self._sync - self.max_sync_lag - 1)
+        if answered >= self._sync:
+            # One frame more than SYNCs sent: a second sender of this COB-ID.
+            self._count("duplicate")
+            self._duplicate_at = self._sync
+            return None
+        n.seen[cob] = answered + 1
+        return answered + 1
+
+    def _on_tpdo1(self, n: _Node, pdo_map) -> None:
+        with self._lock:
+            sync = self._frame(n, pdo_map, cia402.TPDO1_BYTES)
+            if sync is None:
+                return
+            status, raw, current = (v.raw for v in pdo_map)
+            if n.raw_position is not None:
+                delta = ((raw - n.raw_position + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
+                if abs(delta) > _QUARTER_TURN * 2 * math.pi * n.inc_per_rad:
+                    self._count("position_jump")
+                    return
+                n.position += delta
+            else:
+                n.position = raw
+            n.raw_position = raw
+            n.tpdo1 = (time.perf_counter(), sync, n.position, status, current)
+            self._answers.notify_all()
+
+    def _on_tpdo2(self, n: _Node, pdo_map) -> None:
+        with self._lock:
+            sync = self._frame(n, pdo_map, cia402.TPDO2_BYTES)
+            if sync is None:
+                return
+            velocity, torque = (v.raw for v in pdo_map)
+            n.tpdo2 = (time.perf_counter(), sync, velocity, torque)
+            self._answers.notify_all()
+
+    def _on_emcy(self, n: _Node, emcy) -> None:
+        with self._lock:
+            n.emcy_code = int(emcy.code)
+
+    # -- the loop's side -------------------------------------------------------------------
+    def _send(self, cw: int, torque_nm) -> None:
+        for n, (pdo_map, cw_var, tq_var) in zip(self.nodes, self._rpdo):
+            c = cw
+            if cw == cia402.CW_ENABLE_OPERATION and n.tpdo1 is not None and \
+                    cia402.state_name(n.tpdo1[3]) == "SWITCH ON DISABLED":
+                c = cia402.CW_SHUTDOWN  # enabling from there goes through READY TO SWITCH ON
+            permille = 0.0 if c != cia402.CW_ENABLE_OPERATION else \
+                1000.0 * torque_nm[n.axis] / n.rated_torque_nm
+            cw_var.raw = c
+            tq_var.raw = int(max(-n.max_permille, min(n.max_permille, round(permille))))
+            try:
+                pdo_map.transmit()
+                self.counts["rpdo_sent"] += 1
+            except Exception:  # a full transmit queue, a bus-off adapter: counted, and the
+                self.counts["send_errors"] += 1  # feedback goes stale -> the supervisor acts
+        with self._lock:
+            self._sync += 1
+            if cw != cia402.CW_ENABLE_OPERATION:
+                self._enable_since = None
+            elif self._enable_since is None:
+                self._enable_since = self._sync
+        try:
+            self.network.sync.transmit()
+            self.counts["syncs"] += 1
+        except Exception:
+            self.counts["send_errors"] += 1
+
+    def write(self, v_cmd) -> None:
+        """Send three current demands (A, outer, middle, inner; the servo machine's command)
+        as target torques, then SYNC."""
+        i = np.asarray(v_cmd, dtype=float).reshape(3)
+        self._send(cia402.CW_ENABLE_OPERATION, np.where(np.isfinite(i), i, 0.0) * self._kt)
+
+    def brake(self) -> None:
+        """Quick stop on every drive (each stops its ring within its limits and holds it)."""
+        self._send(cia402.CW_QUICK_STOP, np.zeros(3))
+
+    def _complete(self, oldest: int) -> bool:
+        return all(n.tpdo1 is not None and n.tpdo2 is not None and n.tpdo1[1] >= oldest
+                   and n.tpdo2[1] >= oldest for n in self.nodes)
+
+    def read(self) -> DriveFeedback:
+        """The latest sensor values (module docstring: when they are fresh)."""
+        with self._lock:
+            if self.wait_s > 0 and self._sync > 0:
+                if self._answering:
+                    end = time.perf_counter() + self.wait_s
+                    while not self._complete(self._sync):
+                        left = end - time.perf_counter()
+                        if left <= 0 or not self._answers.wait(left):
+                            break
+                # After a wait in vain, wait again only once a read finds the answers there
+                # (a silent bus would make every read wait the whole wait_s).
+                self._answering = self._complete(self._sync)
+            now = time.perf_counter()
+            oldest = self._sync - self.max_sync_lag
+            fresh = False
+            if self._complete(-(1 << 30)):  # every node has answered at least once
+                rows = [(n, cast(tuple, n.tpdo1), cast(tuple, n.tpdo2)) for n in self.nodes]
+                fresh = (self._complete(oldest)
+                         and self._sync - self._duplicate_at > self.max_sync_lag
+                         and all(now - t1[0] <= self.timeout_s and now - t2[0] <= self.timeout_s
+                                 for _, t1, t2 in rows))
+                self._last = self._snapshot(rows)
+            status = self._status()
+        if not fresh:
+            self.counts["stale_reads"] += 1
+        last = self._last
+        return DriveFeedback(last.angles, last.rates, last.currents, last.t_s, bool(fresh),
+                             status)
+
+    def _snapshot(self, rows) -> DriveFeedback:
+        """Each node's latest TPDOs in SI units: angles (rad, unwrapped), rates (rad/s),
+        currents (A)."""
+        angles = np.array([t1[2] / n.inc_per_rad for n, t1, _ in rows])
+        rates = np.array([t2[2] / n.inc_per_rad for n, _, t2 in rows])
+        currents = np.array([t1[4] / 1000.0 * n.rated_current_a for n, t1, _ in rows])
+        t = max(t1[0] for _, t1, _ in rows) - self._t0
+        return DriveFeedback(angles, rates, currents, t, True)
+
+    def _status(self) -> int:
+        status = 0
+        for n in self.nodes:
+            if n.tpdo1 is None:
+                continue
+            sw, sync = n.tpdo1[3], n.tpdo1[1]
+            state = cia402.state_name(sw)
+            if state in ("FAULT", "FAULT REACTION ACTIVE"):
+                status |= STATUS_FAULT
+            elif state == "OPERATION ENABLED":
+                status |= STATUS_ENABLED
+            elif state == "QUICK STOP ACTIVE":
+                status |= STATUS_BRAKING
+            if sw & cia402.SW_INTERNAL_LIMIT:
+                status |= STATUS_CURRENT_LIMIT
+            if (state != "OPERATION ENABLED" and self._enable_since is not None
+                    and sync >= self._enable_since + 2 * self.max_sync_lag + 4):
+                status |= STATUS_ESTOP_INPUT  # it stopped by itself while asked to drive
+        return status
+
+    def close(self) -> None:
+        """Quick stop, NMT pre-operational, leave the bus (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.brake()
+            self.network.nmt.state = "PRE-OPERATIONAL"
+        finally:
+            self.network.disconnect()
+
+    @property
+    def stats(self) -> dict:
+        """Counters for the run report."""
+        with self._lock:
+            return {"kind": "canopen", **self.counts, "rejected": dict(self.rejected),
+                    "emcy": {str(n.node.id): f"0x{n.emcy_code:04X}" for n in self.nodes
+                             if n.emcy_code}}

@@ -1,0 +1,171 @@
+"""CANopen CiA 402 servo drives: the objects, PDO layout and arithmetic the host and the
+emulated device share.
+
+The host (:mod:`.canopen_drive`) and the emulated device (:mod:`.canopen_device`) both build
+their object dictionary with :func:`axis_dictionary`, so the two sides cannot disagree on an
+index, a sub-index or a type. Only standard objects are used (CiA 301 communication, CiA 402
+drive profile), at their standard indices, so the host works with any CiA 402 drive that
+offers cyclic synchronous torque mode and these objects.
+
+One axis = one node. Per SYNC (the host's tick):
+
+==========  ===========  ======================================================  =====
+PDO         COB-ID       mapped objects                                          bytes
+==========  ===========  ======================================================  =====
+RPDO1       0x200 + id   controlword 0x6040 (u16), target torque 0x6071 (i16)    4
+TPDO1       0x180 + id   statusword 0x6041 (u16), position actual 0x6064 (i32),  8
+                         current actual 0x6078 (i16)
+TPDO2       0x280 + id   velocity actual 0x606C (i32), torque actual 0x6077      6
+                         (i16)
+==========  ===========  ======================================================  =====
+
+All synchronous (transmission type 1): the drive applies RPDO1 at the next SYNC and sends its
+TPDOs sampled at each SYNC. RPDO1's event timer is the drive's command deadline: no RPDO1 for
+that long, or NMT leaving OPERATIONAL, is a communication error, and the drive reacts as its
+abort-connection option code (0x6007 = 3, quick stop) says.
+
+Units (the CiA 402 defaults, with the factor group at 1): torque in per mille of the motor's
+rated torque (0x6076, mN·m), current in per mille of its rated current (0x6075, mA), position in
+encoder increments (0x608F: increments per motor revolutions), velocity in increments per
+second, gear ratio 0x6091 as motor revolutions per shaft (ring) revolutions.
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+__all__ = [
+    "ABORT_CONNECTION_QUICK_STOP", "CW_ENABLE_OPERATION", "CW_FAULT_RESET", "CW_QUICK_STOP",
+    "CW_SHUTDOWN", "CW_SWITCH_ON", "DEVICE_TYPE_SERVO", "MODE_CST", "QUICK_STOP_HOLD",
+    "RPDO1_BYTES", "SUPPORTED_CST", "SW_FAULT", "SW_OPERATION_ENABLED", "SW_QUICK_STOP",
+    "SYNC_COB_ID", "TPDO1_BYTES", "TPDO2_BYTES", "axis_dictionary", "bus_bits_per_cycle",
+    "gear_fraction", "max_rate_hz", "state_name",
+]
+
+# Controlword commands (CiA 402, 0x6040).
+CW_SHUTDOWN = 0x0006
+CW_SWITCH_ON = 0x0007
+CW_ENABLE_OPERATION = 0x000F
+CW_QUICK_STOP = 0x0002
+CW_FAULT_RESET = 0x0080
+# Statusword bits (0x6041).
+SW_FAULT = 1 << 3
+SW_QUICK_STOP = 1 << 5  # 0 = quick stop active
+SW_INTERNAL_LIMIT = 1 << 11
+SW_OPERATION_ENABLED = 0x0027  # with mask 0x6F
+# Modes and options.
+MODE_CST = 10                   # 0x6060: cyclic synchronous torque
+SUPPORTED_CST = 1 << 9          # 0x6502 bit of CST
+QUICK_STOP_HOLD = 6             # 0x605A: stop on the quick-stop ramp and stay in QUICK STOP
+                                #   ACTIVE (the ring is held still, not let go)
+ABORT_CONNECTION_QUICK_STOP = 3  # 0x6007: communication error -> quick stop
+DEVICE_TYPE_SERVO = 0x00020192  # 0x1000: CiA 402, servo drive
+SYNC_COB_ID = 0x80
+RPDO1_BYTES, TPDO1_BYTES, TPDO2_BYTES = 4, 8, 6
+
+# The states of the CiA 402 state machine: (mask, value) of the statusword.
+_STATES = (
+    ("NOT READY TO SWITCH ON", 0x4F, 0x00), ("SWITCH ON DISABLED", 0x4F, 0x40),
+    ("READY TO SWITCH ON", 0x6F, 0x21), ("SWITCHED ON", 0x6F, 0x23),
+    ("OPERATION ENABLED", 0x6F, 0x27), ("QUICK STOP ACTIVE", 0x6F, 0x07),
+    ("FAULT REACTION ACTIVE", 0x4F, 0x0F), ("FAULT", 0x4F, 0x08),
+)
+
+
+def state_name(statusword: int) -> str:
+    """The CiA 402 state a statusword reports (``'UNKNOWN'`` for none)."""
+    for name, mask, value in _STATES:
+        if statusword & mask == value:
+            return name
+    return "UNKNOWN"
+
+
+def gear_fraction(ratio: float) -> tuple[int, int]:
+    """A gear ratio (motor turns per ring turn) as 0x6091's two u32 (motor revolutions,
+    shaft revolutions), the nearest fraction with a denominator up to 1000."""
+    f = Fraction(float(ratio)).limit_denominator(1000)
+    return f.numerator, f.denominator
+
+
+def _frame_bits(data_bytes: int) -> int:
+    """Bits of a CAN 2.0A data frame with ``data_bytes`` bytes, worst-case bit stuffing
+    (47 fixed bits; one stuff bit per 4 of the 34 + 8 n stuffable ones) and the 3-bit
+    interframe space."""
+    stuffable = 34 + 8 * data_bytes
+    return 8 * data_bytes + 47 + (stuffable - 1) // 4
+
+
+def bus_bits_per_cycle(n_axes: int = 3) -> int:
+    """Bus bits one host tick takes: per axis RPDO1, TPDO1 and TPDO2, plus one SYNC."""
+    per_axis = _frame_bits(RPDO1_BYTES) + _frame_bits(TPDO1_BYTES) + _frame_bits(TPDO2_BYTES)
+    return n_axes * per_axis + _frame_bits(0)
+
+
+def max_rate_hz(bitrate: int, *, n_axes: int = 3, max_load: float = 0.8) -> float:
+    """The highest tick rate (Hz) at which the cyclic frames fill at most ``max_load`` of a
+    bus of ``bitrate`` bit/s (the rest is room for SDO, EMCY and NMT traffic)."""
+    return max_load * bitrate / bus_bits_per_cycle(n_axes)
+
+
+def axis_dictionary():
+    """The object dictionary of one axis: the CiA 301 and CiA 402 objects of the module
+    docstring (a :class:`canopen.ObjectDictionary`)."""
+    import canopen
+    from canopen.objectdictionary import ODRecord, ODVariable
+    from canopen.objectdictionary import datatypes as dt
+
+    od = canopen.ObjectDictionary()
+
+    def var(name, index, subindex, data_type, access, default=None):
+        v = ODVariable(name, index, subindex)
+        v.data_type, v.access_type, v.default = data_type, access, default
+        return v
+
+    def record(name, index, members, count=None):
+        r = ODRecord(name, index)
+        r.add_member(var("Highest sub-index supported", index, 0, dt.UNSIGNED8,
+                         "ro" if count is None else "rw",
+                         max(m[1] for m in members) if count is None else count))
+        for sub_name, sub, data_type, access, default in members:
+            r.add_member(var(sub_name, index, sub, data_type, access, default))
+        od.add_object(r)
+
+    for index, name, data_type, access, default in (
+            (0x1000, "Device type", dt.UNSIGNED32, "ro", DEVICE_TYPE_SERVO),
+            (0x1001, "Error register", dt.UNSIGNED8, "ro", 0),
+            (0x1017, "Producer heartbeat time", dt.UNSIGNED16, "rw", 0),
+            (0x6007, "Abort connection option code", dt.INTEGER16, "rw", 1),
+            (0x603F, "Error code", dt.UNSIGNED16, "ro", 0),
+            (0x6040, "Controlword", dt.UNSIGNED16, "rw", 0),
+            (0x6041, "Statusword", dt.UNSIGNED16, "ro", 0),
+            (0x605A, "Quick stop option code", dt.INTEGER16, "rw", 2),
+            (0x6060, "Modes of operation", dt.INTEGER8, "rw", 0),
+            (0x6061, "Modes of operation display", dt.INTEGER8, "ro", 0),
+            (0x6064, "Position actual value", dt.INTEGER32, "ro", 0),
+            (0x606C, "Velocity actual value", dt.INTEGER32, "ro", 0),
+            (0x6071, "Target torque", dt.INTEGER16, "rw", 0),
+            (0x6072, "Max torque", dt.UNSIGNED16, "rw", 1000),
+            (0x6075, "Motor rated current", dt.UNSIGNED32, "rw", 0),
+            (0x6076, "Motor rated torque", dt.UNSIGNED32, "rw", 0),
+            (0x6077, "Torque actual value", dt.INTEGER16, "ro", 0),
+            (0x6078, "Current actual value", dt.INTEGER16, "ro", 0),
+            (0x6502, "Supported drive modes", dt.UNSIGNED32, "ro", 0)):
+        od.add_object(var(name, index, 0, data_type, access, default))
+    record("Position encoder resolution", 0x608F, [
+        ("Encoder increments", 1, dt.UNSIGNED32, "rw", 1),
+        ("Motor revolutions", 2, dt.UNSIGNED32, "rw", 1)])
+    record("Gear ratio", 0x6091, [
+        ("Motor revolutions", 1, dt.UNSIGNED32, "rw", 1),
+        ("Shaft revolutions", 2, dt.UNSIGNED32, "rw", 1)])
+    for n in range(2):  # two receive and two transmit PDOs, CiA 301 layout
+        for com, mapping, kind in ((0x1400 + n, 0x1600 + n, "RPDO"),
+                                   (0x1800 + n, 0x1A00 + n, "TPDO")):
+            record(f"{kind}{n + 1} communication parameter", com, [
+                ("COB-ID", 1, dt.UNSIGNED32, "rw", 0x80000000),
+                ("Transmission type", 2, dt.UNSIGNED8, "rw", 255),
+                ("Inhibit time", 3, dt.UNSIGNED16, "rw", 0),
+                ("Event timer", 5, dt.UNSIGNED16, "rw", 0)])
+            record(f"{kind}{n + 1} mapping parameter", mapping,
+                   [(f"Mapped object {k}", k, dt.UNSIGNED32, "rw", 0) for k in range(1, 9)],
+                   count=0)  # sub-index 0 of a mapping: the number of mapped objects
+    return od

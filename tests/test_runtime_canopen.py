@@ -1,0 +1,396 @@
+"""The CANopen drive (CiA 402 servo drives in cyclic synchronous torque mode) over the real
+protocol stack (python-can, canopen) against emulated drives: set-up checks, the feedback it
+carries, the real-time loop flying and parking through it, and the hazards: a drive that
+faults, stops by itself, falls silent, a host that dies, a forger on the bus."""
+
+import itertools
+import math
+import struct
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("canopen")
+
+from test_runtime_io import trace  # noqa: E402
+
+from spheresim.errors import InputError  # noqa: E402
+from spheresim.model.machine import load_machine  # noqa: E402
+from spheresim.runtime import (  # noqa: E402
+    FakeClock,
+    PacedTraceSource,
+    RealTimeLoop,
+    SupervisorConfig,
+    cia402,  # noqa: E402
+)
+from spheresim.runtime.canopen_device import ENCODER_INCREMENTS, EmulatedServoDrives  # noqa: E402
+from spheresim.runtime.canopen_drive import CanopenDrive, parse_canopen_spec  # noqa: E402
+from spheresim.runtime.drives import DriveError, SimDrive  # noqa: E402
+
+_channels = itertools.count()
+CFG = SupervisorConfig(soft_start_s=0.3, home_rate_fraction=1.0, home_accel_fraction=0.5)
+
+
+@pytest.fixture(scope="module")
+def servo():
+    return load_machine("as-built-bldc")
+
+
+@pytest.fixture
+def channel():
+    return f"spheresim-test-{next(_channels)}"
+
+
+def lockstep(servo, channel, **kw):
+    """Emulated drives advancing 2 ms per SYNC, and the host drive for them."""
+    dev = EmulatedServoDrives(servo, channel=channel, lockstep_dt_s=2e-3, **kw)
+    drv = CanopenDrive(servo, interface="virtual", channel=channel, rate_hz=500.0, wait_s=0.5,
+                       timeout_s=1.0)
+    return dev, drv
+
+
+# --------------------------------------------------------------------------------------------
+# arithmetic and the spec
+# --------------------------------------------------------------------------------------------
+def test_bus_load_is_the_worst_case_can_frame_length():
+    # Worst-case CAN 2.0A frame with s data bytes, stuff bits and interframe space included:
+    # 55 + 10 s bits (Davis, Burns, Bril & Lukkien 2007, "Controller Area Network (CAN)
+    # schedulability analysis refuted, revisited and revised", eq. (1) with g = 34).
+    frame = {s: 55 + 10 * s for s in (0, 4, 6, 8)}
+    per_tick = 3 * (frame[4] + frame[8] + frame[6]) + frame[0]
+    assert per_tick == 1090 == cia402.bus_bits_per_cycle()
+    assert cia402.max_rate_hz(1_000_000) == pytest.approx(0.8e6 / 1090)
+    assert 500 < cia402.max_rate_hz(1_000_000) < 1000  # 1 kHz does not fit on one 1 Mbit/s bus
+
+
+def test_gear_ratio_fraction_and_state_names():
+    assert cia402.gear_fraction(58.0) == (58, 1)
+    assert cia402.gear_fraction(57.9) == (579, 10)
+    assert cia402.state_name(0x0237) == "OPERATION ENABLED"
+    assert cia402.state_name(0x0217) == "QUICK STOP ACTIVE"
+    assert cia402.state_name(0x0008) == "FAULT"
+    assert cia402.state_name(0x0040) == "SWITCH ON DISABLED"
+
+
+def test_spec_parses_and_bad_specs_name_the_part():
+    assert parse_canopen_spec("canopen://socketcan/can0") == {"interface": "socketcan",
+                                                              "channel": "can0"}
+    assert parse_canopen_spec("canopen://pcan/PCAN_USBBUS1?nodes=4,5,6&bitrate=500000") == {
+        "interface": "pcan", "channel": "PCAN_USBBUS1", "node_ids": (4, 5, 6), "bitrate": 500000}
+    for spec, part in (("canopen://socketcan", "expected canopen://"),
+                       ("canopen:socketcan:can0", "expected canopen://"),
+                       ("canopen://nosuch/can0", "interface 'nosuch'"),
+                       ("canopen://socketcan/can0?nodes=1,2", "nodes='1,2'"),
+                       ("canopen://socketcan/can0?nodes=1,1,2", "three different"),
+                       ("canopen://socketcan/can0?nodes=1,2,200", "1..127"),
+                       ("canopen://socketcan/can0?bitrate=2000000", "bitrate='2000000'"),
+                       ("canopen://socketcan/can0?speed=1", "unknown option 'speed'")):
+        with pytest.raises(InputError, match=part):
+            parse_canopen_spec(spec)
+
+
+def test_drive_refuses_what_it_cannot_drive_before_touching_the_bus(servo, channel):
+    with pytest.raises(InputError, match="expected 'bldc-servo' on every axis"):
+        CanopenDrive(load_machine("as-built"), interface="virtual", channel=channel)
+    with pytest.raises(InputError, match=r"--rate-hz 1000: .* at most 734 Hz"):
+        CanopenDrive(servo, interface="virtual", channel=channel, rate_hz=1000.0)
+    # Nobody on the bus: a one-line error naming the node and what was expected.
+    with pytest.raises(DriveError, match=r"node 1 \(outer ring\): object 0x1000: No SDO "
+                                         r"response .* node id 1 on this bus"):
+        CanopenDrive(servo, interface="virtual", channel=channel, sdo_timeout_s=0.1)
+
+
+@pytest.mark.parametrize("override, obj", [("[middle]\ngear_ratio = 60.0\n", "0x6091"),
+                                           ("[motor]\ntorque_constant = 5.5\n", "0x6076")])
+def test_drive_refuses_drives_that_disagree_with_the_machine_file(servo, channel, tmp_path,
+                                                                  override, obj):
+    # The emulated drives are configured from as-built-bldc; the host is given a machine file
+    # that differs in one number: it must refuse before anything is enabled.
+    path = tmp_path / "other.toml"
+    path.write_text('preset = "as-built-bldc"\n' + override)
+    with EmulatedServoDrives(servo, channel=channel, lockstep_dt_s=2e-3) as dev:
+        with pytest.raises(DriveError, match=obj):
+            CanopenDrive(load_machine(str(path)), interface="virtual", channel=channel,
+                         rate_hz=500.0)
+        assert all(a.state != "OPERATION ENABLED" for a in dev.axes)
+
+
+# --------------------------------------------------------------------------------------------
+# what it carries
+# --------------------------------------------------------------------------------------------
+def test_setup_configures_the_drives_as_documented(servo, channel):
+    dev, drv = lockstep(servo, channel)
+    try:
+        for j, node in enumerate(dev.nodes):
+            sdo = node.sdo
+            assert sdo[0x6060].raw == cia402.MODE_CST
+            assert sdo[0x605A].raw == 6 and sdo[0x6007].raw == 3
+            # the drive's own torque limit: the machine's (Kt x its current limit; 203 N·m,
+            # Table 5.1's peak torque), per mille of the rated torque, never above it
+            limit_nm = sdo[0x6072].raw / 1000.0 * sdo[0x6076].raw / 1000.0
+            assert 0.999 * 5.11 * 39.73 <= limit_nm <= 5.11 * 39.73
+            assert sdo[0x1400][5].raw == 50  # the command deadline, ms
+            assert sdo[0x1400][2].raw == 1 and sdo[0x1800][2].raw == 1  # synchronous
+            assert sdo[0x1400][1].raw == 0x200 + node.id
+            assert dev.axes[j].state == "SWITCHED ON"  # no torque until the loop commands
+    finally:
+        drv.close()
+        dev.close()
+
+
+def test_feedback_and_commands_match_a_simulated_machine_given_the_same_currents(servo, channel):
+    # Independent reference: SimDrive (the machine integrated directly, no bus), given the
+    # current each drive makes of the target torque it received (per mille of its rated
+    # torque, CiA 402), with the synchronous PDOs' timing: SYNC j advances the drives' machine
+    # 2 ms to (j + 1) x 2 ms, samples it, then applies command j for the next 2 ms; the host's
+    # read before its write m sees SYNC m - 1's sample. The bus must carry the commands and
+    # the angles, rates and currents faithfully (to the encoder's resolution).
+    dev, drv = lockstep(servo, channel, q0=[0.3, -0.2, 5.0 * 2 * math.pi + 0.1])
+    ref = SimDrive(servo, q0=[0.3, -0.2, 5.0 * 2 * math.pi + 0.1])
+    ref.tick(0.0)
+    rated_a = np.array([n.sdo[0x6075].raw / 1000.0 for n in dev.nodes])
+    step = (2 * math.pi / (servo.gear_ratios * ENCODER_INCREMENTS)).max()
+    rng = np.random.default_rng(3)
+    try:
+        prev = np.zeros(3)  # nothing acts over the first SYNC period
+        for m in range(300):
+            fb = drv.read()
+            if m > 0:
+                r = ref.read()
+                assert fb.ok
+                np.testing.assert_allclose(fb.angles, r.angles, rtol=0, atol=1.01 * step)
+                np.testing.assert_allclose(fb.rates, r.rates, rtol=0, atol=1.01 * step)
+                np.testing.assert_allclose(fb.currents, r.currents, rtol=0, atol=1e-3 * 20)
+            i_cmd = rng.uniform(-8, 8, 3)
+            drv.write(i_cmd)
+            ref.write(prev)
+            ref.tick((m + 1) * 2e-3)
+            prev = np.round(i_cmd / rated_a * 1000) / 1000 * rated_a
+        assert np.ptp(ref.read().angles - np.array([0.3, -0.2, 0.1])) > 0.01  # it moved
+        assert all(a.state == "OPERATION ENABLED" for a in dev.axes)
+        assert drv.stats["rejected"] == {}
+    finally:
+        drv.close()
+        dev.close()
+    assert all(a.state == "QUICK STOP ACTIVE" for a in dev.axes)  # close() quick-stops
+    assert all(n.nmt.state == "PRE-OPERATIONAL" for n in dev.nodes)
+
+
+# --------------------------------------------------------------------------------------------
+# the loop through it, and the hazards
+# --------------------------------------------------------------------------------------------
+def run_loop(servo, dev, drv, seconds=2.0, hook=None, controller="computed-torque"):
+    class Src(PacedTraceSource):
+        def poll(self, now):
+            if hook is not None:
+                hook(now)
+            return super().poll(now)
+
+    loop = RealTimeLoop(Src(trace(seconds)), servo, drive=drv, rate_hz=500.0,
+                        clock=FakeClock(2e-3), controller=controller, cueing="attitude",
+                        supervisor_config=CFG, keyboard=False, record=True)
+    rep = loop.run(seconds)
+    return rep, loop.history()
+
+
+def test_loop_flies_and_parks_through_the_canopen_drive(servo, channel):
+    dev, drv = lockstep(servo, channel)
+    try:
+        rep, h = run_loop(servo, dev, drv)
+    finally:
+        drv.close()
+        dev.close()
+    assert rep.final_state == "parked", rep.to_json()
+    live = h["mode"] == "live"
+    assert live.sum() > 300
+    for ring in ("theta", "psi", "phi"):
+        assert np.abs(h[f"{ring}_rad"] - h[f"{ring}_ref_rad"])[live].max() < 0.01
+    assert rep.details["drive"]["kind"] == "canopen"
+    assert rep.details["drive"]["rejected"] == {}
+    assert h["drive_ok"][10:].all()
+    np.testing.assert_allclose(dev.rates, 0.0, atol=1e-3)
+
+
+def test_a_drive_fault_stops_the_machine(servo, channel):
+    dev, drv = lockstep(servo, channel)
+    def hook(now):
+        return (dev.fault(1) if abs(now - 1.0) < 1e-9 else None)
+    try:
+        rep, _ = run_loop(servo, dev, drv, hook=hook)
+    finally:
+        drv.close()
+        dev.close()
+    # A faulted drive no longer drives its ring (it stops and holds it), so parking is not
+    # possible: it is an e-stop at once, and all three rings are braked.
+    assert rep.final_state == "estop", rep.to_json()
+    assert [x[0] for x in rep.transitions if x[2] == "estop"][0] <= 1.02
+    assert rep.details["drive"]["emcy"] == {"2": "0x2310"}
+    assert [a.state for a in dev.axes] == ["QUICK STOP ACTIVE", "FAULT", "QUICK STOP ACTIVE"]
+    np.testing.assert_allclose(dev.rates, 0.0, atol=1e-3)  # the rings are at rest
+
+
+def test_a_drive_that_stops_by_itself_e_stops_the_whole_machine(servo, channel):
+    # One drive's own quick-stop input (its e-stop chain) holds its ring; the host must not
+    # fly the other two on: the e-stop-input bit makes the supervisor brake all three.
+    dev, drv = lockstep(servo, channel)
+    def hook(now):
+        return (dev.quick_stop_input(2) if abs(now - 1.0) < 1e-9 else None)
+    try:
+        rep, h = run_loop(servo, dev, drv, hook=hook)
+    finally:
+        drv.close()
+        dev.close()
+    assert rep.final_state == "estop", rep.to_json()
+    assert rep.details["estop_reason"] == "drive reports its e-stop input"
+    t_e = [x[0] for x in rep.transitions if x[2] == "estop"][0]
+    assert 1.0 <= t_e < 1.1  # at once: it stopped while the host asked it to drive
+    assert all(a.state == "QUICK STOP ACTIVE" for a in dev.axes)
+    np.testing.assert_allclose(dev.rates, 0.0, atol=1e-3)
+
+
+def test_silent_drives_e_stop_the_machine(servo, channel):
+    dev, drv = lockstep(servo, channel)
+    def hook(now):
+        return (dev.silence() if abs(now - 1.0) < 1e-9 else None)
+    try:
+        rep, _ = run_loop(servo, dev, drv, hook=hook)
+    finally:
+        drv.close()
+        dev.close()
+    assert rep.final_state == "estop", rep.to_json()
+    assert "feedback" in rep.details["estop_reason"]
+    np.testing.assert_allclose(dev.rates, 0.0, atol=1e-3)  # braked by the host's quick stop
+
+
+def test_a_forger_on_the_bus_makes_the_feedback_untrusted(servo, channel):
+    # A second sender of node 2's TPDO1 answers every SYNC with a forged position a half turn
+    # away (and once a forged wrap of the counter). The host cannot tell the frames apart; it
+    # must not trust either, and the supervisor e-stops.
+    import canopen
+
+    dev, drv = lockstep(servo, channel)
+    forger = canopen.Network()
+    forger.connect(interface="virtual", channel=channel, receive_own_messages=False)
+    armed = {"on": False}
+
+    def forge(can_id, data, timestamp):
+        if armed["on"]:
+            raw = drv.nodes[1].raw_position + (1 << 31)
+            forger.send_message(0x182, struct.pack("<Hih", 0x0237, cia402_wrap(raw), 0))
+
+    forger.subscribe(cia402.SYNC_COB_ID, forge)
+    def hook(now):
+        return (armed.update(on=True) if abs(now - 1.0) < 1e-9 else None)
+    try:
+        rep, h = run_loop(servo, dev, drv, hook=hook)
+    finally:
+        forger.disconnect()
+        drv.close()
+        dev.close()
+    assert rep.final_state == "estop", rep.to_json()
+    assert "feedback" in rep.details["estop_reason"]
+    rejected = rep.details["drive"]["rejected"]
+    assert rejected.get("duplicate", 0) + rejected.get("position_jump", 0) > 5
+    # The forged half turn never reached the controller: the middle ring's measured angle
+    # stayed within a few degrees of its reference until the e-stop.
+    before = h["t_s"] < 1.2
+    assert np.abs(h["psi_rad"] - h["psi_ref_rad"])[before].max() < 0.05
+
+
+def test_a_forged_wrap_of_the_position_counter_cannot_shift_the_angle(servo, channel):
+    # The drives miss one SYNC (silenced) and a forger answers it in their place: node 1's
+    # position half a counter away (2^31 increments: 283 ring turns, no multiple of a turn).
+    # One frame per SYNC, so only the jump check can catch it; the unwrapped angle must not
+    # move when the genuine frames resume.
+    import canopen
+
+    dev, drv = lockstep(servo, channel)
+    drv.wait_s = 0.05
+    forger = canopen.Network()
+    forger.connect(interface="virtual", channel=channel, receive_own_messages=False)
+    try:
+        for _ in range(20):
+            drv.read()
+            drv.write([3.0, 3.0, 3.0])
+        dev.silence()
+        raw = drv.nodes[0].raw_position + (1 << 31)
+        drv.write([3.0, 3.0, 3.0])
+        forger.send_message(0x181, struct.pack("<Hih", 0x0237, cia402_wrap(raw), 0))
+        time.sleep(0.05)
+        dev.resume()
+        for _ in range(5):
+            drv.write([0.0, 0.0, 0.0])
+            fb = drv.read()
+        assert drv.stats["rejected"] == {"position_jump": 1}
+        # (the feedback is one SYNC older than the drives' machine: a few mrad at these rates)
+        np.testing.assert_allclose(fb.angles, dev.angles, rtol=0, atol=0.01)
+    finally:
+        forger.disconnect()
+        drv.close()
+        dev.close()
+
+
+def cia402_wrap(value: int) -> int:
+    return ((value + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
+
+
+def test_a_dead_host_makes_the_drives_stop_their_rings_by_themselves(servo, channel):
+    # Real time: the host drives the rings for a moment, then stops sending (a crashed
+    # process). The drives' own deadline (RPDO1's event timer, 50 ms) must quick-stop them.
+    dev = EmulatedServoDrives(servo, channel=channel)
+    drv = CanopenDrive(servo, interface="virtual", channel=channel, rate_hz=500.0)
+    try:
+        end = time.perf_counter() + 0.3
+        while time.perf_counter() < end:
+            drv.write([6.0, -6.0, 6.0])
+            time.sleep(2e-3)
+        assert all(a.state == "OPERATION ENABLED" for a in dev.axes)
+        assert np.abs(dev.rates).min() > 0.005  # turning
+        time.sleep(1.0)  # nothing sent: 20 times the deadline
+        assert dev.deadline_trips == 3
+        assert all(a.state == "QUICK STOP ACTIVE" for a in dev.axes)
+        np.testing.assert_allclose(dev.rates, 0.0, atol=1e-3)
+    finally:
+        drv._closed = True  # (the dead host does not close)
+        drv.network.disconnect()
+        dev.close()
+
+
+def test_run_command_reports_a_missing_drive_in_one_line(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "spheresim.cli", "run", "--source",
+                        "jsbsim:barrel-roll", "--machine", "as-built-bldc", "--drive",
+                        "canopen://virtual/nobody", "--rate-hz", "500", "--duration", "1"],
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        "spheresim run: error: CANopen node 1 (outer ring): object 0x1000: No SDO response "
+        "received (expected a drive with node id 1 on this bus, powered, at the bus' bit rate)"]
+
+
+@pytest.mark.slow  # real time across two processes (~15 s)
+def test_run_command_flies_emulated_drives_in_another_process(tmp_path):
+    # The whole path a user takes without hardware: the emulated drives in one process, `spheresim
+    # run --drive canopen://` in another, over python-can's udp_multicast bus.
+    group = "239.74.163.9"
+    emu = subprocess.Popen([sys.executable, "-m", "spheresim.runtime.canopen_device",
+                            "--channel", group], stdout=subprocess.PIPE, text=True)
+    try:
+        assert "emulated CiA 402 drives" in emu.stdout.readline()
+        r = subprocess.run([sys.executable, "-m", "spheresim.cli", "run", "--source",
+                            "jsbsim:barrel-roll", "--machine", "as-built-bldc", "--drive",
+                            f"canopen://udp_multicast/{group}", "--rate-hz", "200",
+                            "--duration", "4", "--json"],
+                           capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    finally:
+        emu.terminate()
+        emu.wait(timeout=10)
+        emu.stdout.close()
+    import json
+
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    assert rep["final_state"] == "parked", rep
+    assert rep["drive"]["kind"] == "canopen" and rep["drive"]["syncs"] > 800
