@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import threading
 import time
 from typing import cast
@@ -82,6 +83,10 @@ logging.getLogger("canopen").addHandler(logging.NullHandler())
 INTERFACES = ("socketcan", "pcan", "kvaser", "ixxat", "vector", "slcan", "virtual",
               "udp_multicast")
 _QUARTER_TURN = 0.25
+# The PDO layouts this drive maps (cia402's table), little-endian as CANopen's.
+_RPDO1 = struct.Struct("<Hh")   # controlword, target torque
+_TPDO1 = struct.Struct("<Hih")  # statusword, position actual, current actual
+_TPDO2 = struct.Struct("<ih")   # velocity actual, torque actual
 
 
 def parse_canopen_spec(spec: str) -> dict:
@@ -224,6 +229,7 @@ class CanopenDrive(Drive):
             raise DriveError(f"--drive canopen://{interface}/{channel}: cannot open the bus: "
                              f"{exc}") from exc
         self.nodes: list[_Node] = []
+        self._rpdo: list = []  # each node's RPDO1 map, in node order
         try:
             for axis, nid in enumerate(node_ids):
                 node = canopen.BaseNode402(int(nid), cia402.axis_dictionary())
@@ -351,8 +357,7 @@ class CanopenDrive(Drive):
         node.tpdo[1].add_callback(lambda m, n=n: self._on_tpdo1(n, m))
         node.tpdo[2].add_callback(lambda m, n=n: self._on_tpdo2(n, m))
         node.emcy.add_callback(lambda e, n=n: self._on_emcy(n, e))
-        self._rpdo = getattr(self, "_rpdo", []) + [(node.rpdo[1], node.rpdo[1][0x6040],
-                                                   node.rpdo[1][0x6071])]
+        self._rpdo.append(node.rpdo[1])
 
     # -- the listener thread ---------------------------------------------------------------
     def _count(self, reason: str) -> None:
@@ -382,7 +387,7 @@ class CanopenDrive(Drive):
             sync = self._frame(n, pdo_map, cia402.TPDO1_BYTES)
             if sync is None:
                 return
-            status, raw, current = (v.raw for v in pdo_map)
+            status, raw, current = _TPDO1.unpack_from(pdo_map.data)
             if n.raw_position is not None:
                 delta = ((raw - n.raw_position + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
                 if abs(delta) > _QUARTER_TURN * 2 * math.pi * n.inc_per_rad:
@@ -400,7 +405,7 @@ class CanopenDrive(Drive):
             sync = self._frame(n, pdo_map, cia402.TPDO2_BYTES)
             if sync is None:
                 return
-            velocity, torque = (v.raw for v in pdo_map)
+            velocity, torque = _TPDO2.unpack_from(pdo_map.data)
             n.tpdo2 = (time.perf_counter(), sync, velocity, torque)
             self._answers.notify_all()
 
@@ -410,17 +415,19 @@ class CanopenDrive(Drive):
 
     # -- the loop's side -------------------------------------------------------------------
     def _send(self, cw: int, torque_nm) -> None:
-        for n, (pdo_map, cw_var, tq_var) in zip(self.nodes, self._rpdo):
+        for n, pdo_map in zip(self.nodes, self._rpdo, strict=True):
             c = cw
             if cw == cia402.CW_ENABLE_OPERATION and n.tpdo1 is not None and \
                     cia402.state_name(n.tpdo1[3]) == "SWITCH ON DISABLED":
                 c = cia402.CW_SHUTDOWN  # enabling from there goes through READY TO SWITCH ON
             permille = 0.0 if c != cia402.CW_ENABLE_OPERATION else \
                 1000.0 * torque_nm[n.axis] / n.rated_torque_nm
-            cw_var.raw = c
-            tq_var.raw = int(max(-n.max_permille, min(n.max_permille, round(permille))))
+            tq = int(max(-n.max_permille, min(n.max_permille, round(permille))))
             try:
-                pdo_map.transmit()
+                # Packed here, not through the map's variables: the layout is the one this
+                # drive mapped (cia402), and the library's per-variable encoding took 40 % of
+                # a write (measured on the virtual bus).
+                self.network.send_message(pdo_map.cob_id, _RPDO1.pack(c, tq))
                 self.counts["rpdo_sent"] += 1
             except Exception:  # a full transmit queue, a bus-off adapter: counted, and the
                 self.counts["send_errors"] += 1  # feedback goes stale -> the supervisor acts
