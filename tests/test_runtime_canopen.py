@@ -251,6 +251,26 @@ def test_a_drive_that_stops_by_itself_e_stops_the_whole_machine(servo, channel):
     np.testing.assert_allclose(dev.rates, 0.0, atol=1e-3)
 
 
+def test_a_drive_reporting_velocity_in_another_unit_e_stops_the_machine(servo, channel):
+    # A drive left reporting its velocity in rpm (a common default) instead of increments per
+    # second gives rates 2000 times too small: the host compares them with the positions, and
+    # once they disagree for 25 SYNCs the feedback is not trusted again in the run: the
+    # supervisor e-stops (the drives then stop on their own encoders), rather than parking on
+    # blind rates.
+    dev, drv = lockstep(servo, channel)
+    dev.velocity_scale = 60.0 / ENCODER_INCREMENTS
+    try:
+        rep, _ = run_loop(servo, dev, drv)
+    finally:
+        drv.close()
+        dev.close()
+    assert rep.final_state == "estop", rep.to_json()
+    assert "feedback" in rep.details["estop_reason"]
+    assert [x[0] for x in rep.transitions if x[2] == "estop"][0] < 0.3
+    assert rep.details["drive"]["rejected"].get("velocity_unit", 0) >= 1
+    np.testing.assert_allclose(dev.rates, 0.0, atol=1e-3)
+
+
 def test_silent_drives_e_stop_the_machine(servo, channel):
     dev, drv = lockstep(servo, channel)
     def hook(now):

@@ -170,6 +170,9 @@ class EmulatedServoDrives:
         self.axes = [_Axis() for _ in range(3)]
         self._lock = threading.RLock()
         self._silent = False
+        #: The velocity actual's unit over increments per second (a test hook: a drive left
+        #: reporting rpm has 60 / ENCODER_INCREMENTS).
+        self.velocity_scale = 1.0
         self.syncs = 0
         self.deadline_trips = 0
         self.rpdos = 0
@@ -266,7 +269,7 @@ class EmulatedServoDrives:
         if index == 0x6064:
             return _wrap32(round(x[j] * self._inc_per_rad[j]))
         if index == 0x606C:
-            return _int(x[3 + j] * self._inc_per_rad[j], 32)
+            return _int(x[3 + j] * self._inc_per_rad[j] * self.velocity_scale, 32)
         if index == 0x6078:
             return _int(1000.0 * x[6 + j] / self._rated_a[j], 16)
         if index == 0x6077:

@@ -33,7 +33,9 @@ sent is a second sender of that COB-ID (a forger, or a node with a clashing id),
 feedback is not trusted until the bus is clean again (the supervisor e-stops after
 ``--drive-timeout-ms``). A position that jumps more than a quarter of a ring turn between two
 frames is rejected (``position_jump``), so the unwrapped angle cannot be shifted by a forged
-wrap of the 32-bit counter.
+wrap of the 32-bit counter. A velocity that disagrees with the positions for
+:data:`VELOCITY_MISMATCH_CYCLES` SYNCs (a drive reporting another unit than increments per
+second) makes the feedback untrusted for the rest of the run (``velocity_unit``).
 
 Status (:data:`~.drives.STATUS_FAULT` etc.) from the statusword: fault or fault reaction ->
 fault; operation enabled -> enabled; quick stop active -> braking; internal limit -> current
@@ -83,6 +85,9 @@ logging.getLogger("canopen").addHandler(logging.NullHandler())
 INTERFACES = ("socketcan", "pcan", "kvaser", "ixxat", "vector", "slcan", "virtual",
               "udp_multicast")
 _QUARTER_TURN = 0.25
+#: Consecutive SYNCs whose reported velocity disagrees with the positions (by more than
+#: 0.1 rad/s + 20 %) that make a ``velocity_unit`` fault.
+VELOCITY_MISMATCH_CYCLES = 25
 # The PDO layouts this drive maps (cia402's table), little-endian as CANopen's.
 _RPDO1 = struct.Struct("<Hh")   # controlword, target torque
 _TPDO1 = struct.Struct("<Hih")  # statusword, position actual, current actual
@@ -149,6 +154,8 @@ class _Node:
         self.position = 0
         self.seen: dict[int, int] = {}  # COB-ID -> the SYNC its last frame answered
         self.emcy_code = 0
+        self.previous_position: tuple[int, int] = (-1, 0)  # (SYNC, position) before tpdo1's
+        self.velocity_mismatches = 0  # consecutive; at VELOCITY_MISMATCH_CYCLES a fault
 
 
 class CanopenDrive(Drive):
@@ -208,6 +215,7 @@ class CanopenDrive(Drive):
         self.machine = machine
         self.timeout_s, self.max_sync_lag, self.wait_s = float(timeout_s), int(max_sync_lag), \
             float(wait_s)
+        self.period_s = 1.0 / rate_hz  # the SYNC period (the positions' velocity check)
         self._kt = machine.motor_array("torque_constant")
         self._sync = 0
         self._enable_since: int | None = None
@@ -397,6 +405,8 @@ class CanopenDrive(Drive):
             else:
                 n.position = raw
             n.raw_position = raw
+            if n.tpdo1 is not None:
+                n.previous_position = (n.tpdo1[1], n.tpdo1[2])
             n.tpdo1 = (time.perf_counter(), sync, n.position, status, current)
             self._answers.notify_all()
 
@@ -407,7 +417,27 @@ class CanopenDrive(Drive):
                 return
             velocity, torque = _TPDO2.unpack_from(pdo_map.data)
             n.tpdo2 = (time.perf_counter(), sync, velocity, torque)
+            self._check_velocity(n, sync, velocity)
             self._answers.notify_all()
+
+    def _check_velocity(self, n: _Node, sync: int, velocity: int) -> None:
+        """The reported velocity against the positions of this SYNC and the one before
+        (over the nominal period): a velocity in another unit than the one assumed
+        (increments per second) makes the feedback untrusted for the rest of the run
+        (``velocity_unit``; the supervisor e-stops), after :data:`VELOCITY_MISMATCH_CYCLES`
+        consecutive mismatches (one late tick is none)."""
+        if n.velocity_mismatches >= VELOCITY_MISMATCH_CYCLES:
+            return  # latched: the drive's set-up must change, and the run restart
+        if n.tpdo1 is None or n.tpdo1[1] != sync or n.previous_position[0] != sync - 1:
+            return
+        from_positions = (n.tpdo1[2] - n.previous_position[1]) / self.period_s / n.inc_per_rad
+        reported = velocity / n.inc_per_rad
+        if abs(reported - from_positions) > 0.1 + 0.2 * abs(from_positions):
+            n.velocity_mismatches += 1
+            if n.velocity_mismatches == VELOCITY_MISMATCH_CYCLES:
+                self._count("velocity_unit")
+        else:
+            n.velocity_mismatches = 0
 
     def _on_emcy(self, n: _Node, emcy) -> None:
         with self._lock:
@@ -477,6 +507,10 @@ class CanopenDrive(Drive):
                 rows = [(n, cast(tuple, n.tpdo1), cast(tuple, n.tpdo2)) for n in self.nodes]
                 fresh = (self._complete(oldest)
                          and self._sync - self._duplicate_at > self.max_sync_lag
+                         # rates in an unknown unit: the controller would be blind (parking
+                         # on them ran 2.5 s before a tracking error stopped it)
+                         and all(n.velocity_mismatches < VELOCITY_MISMATCH_CYCLES
+                                 for n in self.nodes)
                          and all(now - t1[0] <= self.timeout_s and now - t2[0] <= self.timeout_s
                                  for _, t1, t2 in rows))
                 self._last = self._snapshot(rows)
