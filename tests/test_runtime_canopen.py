@@ -210,6 +210,11 @@ def test_loop_flies_and_parks_through_the_canopen_drive(servo, channel):
         assert np.abs(h[f"{ring}_rad"] - h[f"{ring}_ref_rad"])[live].max() < 0.01
     assert rep.details["drive"]["kind"] == "canopen"
     assert rep.details["drive"]["rejected"] == {}
+    from spheresim.runtime.cli_run import drive_line
+
+    line = drive_line(rep.details["drive"])  # the run summary's line
+    assert line.startswith(f"drive canopen: {rep.details['drive']['syncs']} SYNCs, ")
+    assert "rejected none" in line
     assert h["drive_ok"][10:].all()
     np.testing.assert_allclose(dev.rates, 0.0, atol=1e-3)
 

@@ -426,10 +426,26 @@ def cmd_run(args) -> int:
         from .log_flight import describe_cue_quality
 
         print(describe_cue_quality(out["cue_quality"]))
+        if out.get("drive", {}).get("kind") in ("udp", "canopen"):
+            print(drive_line(out["drive"]))
         print(_realtime_line(out))
         if "floor" in out:
             print(_floor_line(out["floor"]))
     return 0 if out["final_state"] == "parked" else 1
+
+
+def drive_line(stats: dict) -> str:
+    """One line of a hardware drive's counters for the run's summary (``stats``: the run
+    report's ``drive``)."""
+    rejected = stats.get("rejected") or "none"
+    if stats["kind"] == "canopen":
+        emcy = f", EMCY {stats['emcy']}" if stats.get("emcy") else ""
+        return (f"drive canopen: {stats['syncs']} SYNCs, {stats['tpdo_received']} feedback "
+                f"frames, {stats['stale_reads']} stale reads, rejected {rejected}, send errors "
+                f"{stats['send_errors']}{emcy}")
+    return (f"drive udp: {stats['sent']} commands, {stats['accepted']} of {stats['received']} "
+            f"feedback packets accepted, {stats['stale_reads']} stale reads, rejected "
+            f"{rejected}, send errors {stats['send_errors']}")
 
 
 #: The cue-quality block of a run without a tick log to compute it from.
