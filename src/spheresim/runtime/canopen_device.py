@@ -32,6 +32,7 @@ drive's own quick-stop input).
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 
@@ -161,6 +162,10 @@ class EmulatedServoDrives:
         self.max_step_s = float(max_step_s)
         self.lockstep_dt_s = lockstep_dt_s
         self.node_ids = tuple(int(n) for n in node_ids)
+        if len(self.node_ids) != 3 or len(set(self.node_ids)) != 3 or \
+                not all(1 <= n <= 127 for n in self.node_ids):
+            raise InputError(f"node ids {node_ids!r}: expected three different node ids "
+                             "1..127 (outer, middle, inner)")
         self._kt = machine.motor_array("torque_constant")
         self._limit = machine.motor_array("current_limit")
         self._rated_a = self._limit / 2.0
@@ -453,7 +458,11 @@ def main(argv=None) -> int:
     from ..errors import SpheresimError
 
     try:
-        nodes = tuple(int(n) for n in args.nodes.split(","))
+        try:
+            nodes = tuple(int(n) for n in args.nodes.split(","))
+        except ValueError:
+            raise InputError(f"--nodes {args.nodes!r}: expected three node ids such as "
+                             "1,2,3") from None
         with EmulatedServoDrives(load_machine(args.machine), interface=args.interface,
                                  channel=args.channel, node_ids=nodes):
             print(f"emulated CiA 402 drives {args.nodes} on {args.interface} {args.channel}; "
@@ -461,8 +470,12 @@ def main(argv=None) -> int:
             threading.Event().wait()
     except KeyboardInterrupt:
         return 0
+    except ImportError:
+        print("canopen_device: error: needs the canopen and python-can packages: pip install "
+              "'spheresim[canopen]'", file=sys.stderr)
+        return 2
     except (SpheresimError, ValueError, OSError) as exc:
-        print(f"canopen_device: error: {exc}")
+        print(f"canopen_device: error: {exc}", file=sys.stderr)
         return 2
     return 0
 

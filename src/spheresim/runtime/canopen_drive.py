@@ -204,6 +204,11 @@ class CanopenDrive(Drive):
                 f"{cia402.bus_bits_per_cycle()} bits a tick) need "
                 f"{100 * rate_hz / limit * 0.8:.0f} % of a {bitrate / 1e6:g} Mbit/s bus; "
                 f"expected at most {limit:.0f} Hz (80 % load), e.g. --rate-hz 500")
+        ids = tuple(node_ids)
+        if len(ids) != 3 or len(set(ids)) != 3 or not all(
+                isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= 127 for n in ids):
+            raise InputError(f"node ids {node_ids!r}: expected three different node ids 1..127 "
+                             "(outer, middle, inner)")
         if not 1 <= int(command_deadline_ms) <= 65535:
             raise InputError(f"command deadline {command_deadline_ms!r} ms; expected 1..65535")
         try:
@@ -239,7 +244,7 @@ class CanopenDrive(Drive):
         self.nodes: list[_Node] = []
         self._rpdo: list = []  # each node's RPDO1 map, in node order
         try:
-            for axis, nid in enumerate(node_ids):
+            for axis, nid in enumerate(ids):
                 node = canopen.BaseNode402(int(nid), cia402.axis_dictionary())
                 node.sdo.RESPONSE_TIMEOUT = float(sdo_timeout_s)
                 node.sdo.MAX_RETRIES = 1  # one attempt (the library counts attempts)
@@ -247,7 +252,8 @@ class CanopenDrive(Drive):
                 self.nodes.append(_Node(node, axis))
             for n in self.nodes:
                 self._set_up(n, command_deadline_ms)
-            self.network.nmt.state = "OPERATIONAL"
+            for n in self.nodes:  # each of ours (a broadcast would start any node on the bus)
+                n.node.nmt.state = "OPERATIONAL"
         except BaseException:
             self.network.disconnect()
             raise
@@ -308,7 +314,8 @@ class CanopenDrive(Drive):
         n.rated_torque_nm, n.rated_current_a = rated_mnm / 1000.0, rated_ma / 1000.0
         limit_nm = kt * min(m.motor_array("current_limit")[j],
                             m.motor_array("peak_torque")[j] / kt)
-        n.max_permille = min(65535, int(1000.0 * limit_nm / n.rated_torque_nm))
+        # (within int16: the target torque 0x6071 is one)
+        n.max_permille = min(32767, int(1000.0 * limit_nm / n.rated_torque_nm))
         self._sdo(n, 0x6072, value=n.max_permille)
         self._sdo(n, 0x605A, value=cia402.QUICK_STOP_HOLD)
         self._sdo(n, 0x6007, value=cia402.ABORT_CONNECTION_QUICK_STOP)
@@ -557,7 +564,8 @@ class CanopenDrive(Drive):
         self._closed = True
         try:
             self.brake()
-            self.network.nmt.state = "PRE-OPERATIONAL"
+            for n in self.nodes:
+                n.node.nmt.state = "PRE-OPERATIONAL"
         finally:
             self.network.disconnect()
 
