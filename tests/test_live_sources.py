@@ -1324,3 +1324,18 @@ def test_open_live_source_in_rref_mode_asks_xplane_for_its_datarefs():
     assert {sender[1] for _, sender in got} == {src.local_address[1]}  # from its own socket
     with pytest.raises(InputError, match=r"\?xplane= applies to \?mode=rref only"):
         open_live_source("xplane://127.0.0.1:0?mode=data&xplane=127.0.0.1")
+
+
+def test_alternations_count_within_their_window_only():
+    # The one rule of the sources' two time lines and the gate's conflicts: 3 within 1 s.
+    from spheresim.sources.live.alternations import Alternations
+
+    a = Alternations(3, 1.0)
+    assert a.last_s == float("-inf") and len(a) == 0
+    assert not a.add(0.0) and not a.add(0.5)
+    assert a.add(0.9)  # three within 1 s
+    a.clear()
+    assert not a.add(0.0) and not a.add(0.5)
+    assert not a.add(1.6) and len(a) == 1  # both older than 1 s by then
+    assert not a.add(2.0)
+    assert a.add(2.5) and len(a) == 3 and a.last_s == 2.5  # 1.6, 2.0, 2.5

@@ -55,13 +55,13 @@ the start are never accepted: the machine stays home and the watchdog parks it.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ..model.inverse_kinematics import rotation_defects
+from ..sources.live.alternations import Alternations
 from . import rtcore
 from .rtcore import all_finite, euler_defect
 
@@ -174,7 +174,7 @@ class SampleGate:
         self._pending: CheckedSample | None = None
         self._pending_n = 0
         self._foreign_since_accept = False
-        self._alternations: deque[float] = deque()
+        self._alternations = Alternations(self.conflict_after, self.conflict_window_s)
         self._hold_back("unconfirmed", self.confirm_after, self.confirm_s)
 
     def _hold_back(self, reason: str, n: int, alone_s: float) -> None:
@@ -332,10 +332,7 @@ class SampleGate:
             # accepted one, foreign to it make an alternation (module notes)
             if self._foreign_since_accept or any(
                     self._foreign(c, o) for j, o in parsed if j != k):
-                self._alternations.append(arrival_s)
-                while self._alternations[0] < arrival_s - self.conflict_window_s:
-                    self._alternations.popleft()
-                if len(self._alternations) >= self.conflict_after:
+                if self._alternations.add(arrival_s):
                     self._begin_conflict(parsed, verdicts, arrival_s)
                     return
             self._accept(c, arrival_s)

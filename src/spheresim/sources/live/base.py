@@ -139,6 +139,7 @@ from typing import Protocol, TypedDict, runtime_checkable
 
 from spheresim.errors import InputError
 from spheresim.sources.base import FlightSample
+from spheresim.sources.live.alternations import Alternations
 
 __all__ = [
     "DEFAULT_EVENT_LOG_SIZE",
@@ -756,7 +757,7 @@ class LiveSource:
         self._closed = False
         # two time lines (module notes): alternations' loop times, and whether in conflict
         self._ooo_since_ok = False
-        self._alternations: collections.deque[float] = collections.deque()
+        self._alternations = Alternations(TIME_LINES_AFTER, TIME_LINES_WINDOW_S)
         self._two_lines = False
         # time-line state (committed only on acceptance)
         self._last_key: float | None = None
@@ -991,7 +992,7 @@ class LiveSource:
             self._stats.locked_sender = sender
             self._stats.relocks += 1
         self._locked_last_s = t
-        if self._two_lines and t - self._alternations[-1] >= TIME_LINES_WINDOW_S:
+        if self._two_lines and t - self._alternations.last_s >= TIME_LINES_WINDOW_S:
             self._two_lines = False
             self._log(t, "conflict_end", f"{TIME_LINES_WINDOW_S:g} s of one time line")
         if self._two_lines:
@@ -1064,10 +1065,7 @@ class LiveSource:
         self._ooo_run = 0
         if self._ooo_since_ok and not resync:  # in order after out of order: an alternation
             alt = self._alternations
-            alt.append(now_s)
-            while alt[0] < now_s - TIME_LINES_WINDOW_S:
-                alt.popleft()
-            if not self._two_lines and len(alt) >= TIME_LINES_AFTER:
+            if alt.add(now_s) and not self._two_lines:
                 self._two_lines = True
                 self._log(now_s, "conflict_start", (
                     f"{len(alt)} alternations of packets out of order and in order within "
