@@ -358,6 +358,30 @@ def test_a_forged_wrap_of_the_position_counter_cannot_shift_the_angle(servo, cha
         dev.close()
 
 
+def test_only_our_nodes_frames_reach_the_host(servo, channel):
+    # Another node babbling on the bus (any id but ours) never reaches the host's listeners:
+    # the bus filter admits our nodes' SDO answers, TPDOs, EMCY and NMT error control only.
+    import canopen
+
+    dev, drv = lockstep(servo, channel)
+    seen = []
+    for cob in (0x123, 0x184, 0x201, 0x581 + 10, 0x182):
+        drv.network.subscribe(cob, lambda can_id, data, ts: seen.append(can_id))
+    other = canopen.Network()
+    other.connect(interface="virtual", channel=channel, receive_own_messages=False)
+    try:
+        for cob in (0x123, 0x184, 0x201, 0x58B):
+            other.send_message(cob, b"\x00" * 8)
+        drv.write([0.0, 0.0, 0.0])  # and one SYNC: node 2's TPDO1 (0x182) is ours
+        drv.read()
+        time.sleep(0.05)
+    finally:
+        other.disconnect()
+        drv.close()
+        dev.close()
+    assert seen == [0x182]
+
+
 def cia402_wrap(value: int) -> int:
     return ((value + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
 

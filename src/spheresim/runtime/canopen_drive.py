@@ -241,6 +241,12 @@ class CanopenDrive(Drive):
         except Exception as exc:  # python-can raises per backend: CanError, OSError, ...
             raise DriveError(f"--drive canopen://{interface}/{channel}: cannot open the bus: "
                              f"{exc}") from exc
+        # Only our nodes' frames reach this process: their SDO answers, TPDO1 and TPDO2,
+        # EMCY and NMT error control (a SocketCAN adapter filters in the kernel, so a
+        # babbling node elsewhere on the bus costs the loop's process nothing).
+        self.network.bus.set_filters([
+            {"can_id": base + nid, "can_mask": 0x7FF, "extended": False}
+            for nid in ids for base in (0x580, 0x180, 0x280, 0x80, 0x700)])
         self.nodes: list[_Node] = []
         self._rpdo: list = []  # each node's RPDO1 map, in node order
         try:
