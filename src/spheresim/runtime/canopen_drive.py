@@ -244,7 +244,9 @@ class CanopenDrive(Drive):
         # Only our nodes' frames reach this process: their SDO answers, TPDO1 and TPDO2,
         # EMCY and NMT error control (a SocketCAN adapter filters in the kernel, so a
         # babbling node elsewhere on the bus costs the loop's process nothing).
-        self.network.bus.set_filters([
+        bus = self.network.bus
+        assert bus is not None  # (connected above)
+        bus.set_filters([
             {"can_id": base + nid, "can_mask": 0x7FF, "extended": False}
             for nid in ids for base in (0x580, 0x180, 0x280, 0x80, 0x700)])
         self.nodes: list[_Node] = []
