@@ -196,6 +196,25 @@ def run_loop(servo, dev, drv, seconds=2.0, hook=None, controller="computed-torqu
     return rep, loop.history()
 
 
+def fly_with_event(servo, channel, event=None, setup=None):
+    """Fly the trace for 2 s through lock-stepped emulated drives; ``event(dev)`` once at
+    t = 1 s, ``setup(dev)`` before. Returns the drives (closed), the report and the history."""
+    dev, drv = lockstep(servo, channel)
+    if setup is not None:
+        setup(dev)
+
+    def hook(now):
+        if event is not None and abs(now - 1.0) < 1e-9:
+            event(dev)
+
+    try:
+        rep, h = run_loop(servo, dev, drv, hook=hook)
+    finally:
+        drv.close()
+        dev.close()
+    return dev, rep, h
+
+
 def test_loop_flies_and_parks_through_the_canopen_drive(servo, channel):
     dev, drv = lockstep(servo, channel)
     try:
@@ -220,14 +239,7 @@ def test_loop_flies_and_parks_through_the_canopen_drive(servo, channel):
 
 
 def test_a_drive_fault_stops_the_machine(servo, channel):
-    dev, drv = lockstep(servo, channel)
-    def hook(now):
-        return (dev.fault(1) if abs(now - 1.0) < 1e-9 else None)
-    try:
-        rep, _ = run_loop(servo, dev, drv, hook=hook)
-    finally:
-        drv.close()
-        dev.close()
+    dev, rep, _ = fly_with_event(servo, channel, lambda dev: dev.fault(1))
     # A faulted drive no longer drives its ring (it stops and holds it), so parking is not
     # possible: it is an e-stop at once, and all three rings are braked.
     assert rep.final_state == "estop", rep.to_json()
@@ -240,14 +252,7 @@ def test_a_drive_fault_stops_the_machine(servo, channel):
 def test_a_drive_that_stops_by_itself_e_stops_the_whole_machine(servo, channel):
     # One drive's own quick-stop input (its e-stop chain) holds its ring; the host must not
     # fly the other two on: the e-stop-input bit makes the supervisor brake all three.
-    dev, drv = lockstep(servo, channel)
-    def hook(now):
-        return (dev.quick_stop_input(2) if abs(now - 1.0) < 1e-9 else None)
-    try:
-        rep, h = run_loop(servo, dev, drv, hook=hook)
-    finally:
-        drv.close()
-        dev.close()
+    dev, rep, _ = fly_with_event(servo, channel, lambda dev: dev.quick_stop_input(2))
     assert rep.final_state == "estop", rep.to_json()
     assert rep.details["estop_reason"] == "drive reports its e-stop input"
     t_e = [x[0] for x in rep.transitions if x[2] == "estop"][0]
@@ -262,13 +267,10 @@ def test_a_drive_reporting_velocity_in_another_unit_e_stops_the_machine(servo, c
     # once they disagree for 25 SYNCs the feedback is not trusted again in the run: the
     # supervisor e-stops (the drives then stop on their own encoders), rather than parking on
     # blind rates.
-    dev, drv = lockstep(servo, channel)
-    dev.velocity_scale = 60.0 / ENCODER_INCREMENTS
-    try:
-        rep, _ = run_loop(servo, dev, drv)
-    finally:
-        drv.close()
-        dev.close()
+    def rpm(dev):
+        dev.velocity_scale = 60.0 / ENCODER_INCREMENTS
+
+    dev, rep, _ = fly_with_event(servo, channel, setup=rpm)
     assert rep.final_state == "estop", rep.to_json()
     assert "feedback" in rep.details["estop_reason"]
     assert [x[0] for x in rep.transitions if x[2] == "estop"][0] < 0.3
@@ -277,23 +279,16 @@ def test_a_drive_reporting_velocity_in_another_unit_e_stops_the_machine(servo, c
 
 
 def test_silent_drives_e_stop_the_machine(servo, channel):
-    dev, drv = lockstep(servo, channel)
-    def hook(now):
-        return (dev.silence() if abs(now - 1.0) < 1e-9 else None)
-    try:
-        rep, _ = run_loop(servo, dev, drv, hook=hook)
-    finally:
-        drv.close()
-        dev.close()
+    dev, rep, _ = fly_with_event(servo, channel, lambda dev: dev.silence())
     assert rep.final_state == "estop", rep.to_json()
     assert "feedback" in rep.details["estop_reason"]
     np.testing.assert_allclose(dev.rates, 0.0, atol=1e-3)  # braked by the host's quick stop
 
 
 def test_a_forger_on_the_bus_makes_the_feedback_untrusted(servo, channel):
-    # A second sender of node 2's TPDO1 answers every SYNC with a forged position a half turn
-    # away (and once a forged wrap of the counter). The host cannot tell the frames apart; it
-    # must not trust either, and the supervisor e-stops.
+    # From t = 1 s a second sender of node 2's TPDO1 answers every SYNC with a forged
+    # position half the 32-bit counter away. The host cannot tell the frames apart; it must
+    # not trust either, and the supervisor e-stops.
     import canopen
 
     dev, drv = lockstep(servo, channel)
@@ -307,8 +302,11 @@ def test_a_forger_on_the_bus_makes_the_feedback_untrusted(servo, channel):
             forger.send_message(0x182, struct.pack("<Hih", 0x0237, cia402_wrap(raw), 0))
 
     forger.subscribe(cia402.SYNC_COB_ID, forge)
+
     def hook(now):
-        return (armed.update(on=True) if abs(now - 1.0) < 1e-9 else None)
+        if abs(now - 1.0) < 1e-9:
+            armed["on"] = True
+
     try:
         rep, h = run_loop(servo, dev, drv, hook=hook)
     finally:
@@ -319,8 +317,8 @@ def test_a_forger_on_the_bus_makes_the_feedback_untrusted(servo, channel):
     assert "feedback" in rep.details["estop_reason"]
     rejected = rep.details["drive"]["rejected"]
     assert rejected.get("duplicate", 0) + rejected.get("position_jump", 0) > 5
-    # The forged half turn never reached the controller: the middle ring's measured angle
-    # stayed within a few degrees of its reference until the e-stop.
+    # The forged position never reached the controller: the middle ring's measured angle
+    # stayed within 3 degrees of its reference until the e-stop.
     before = h["t_s"] < 1.2
     assert np.abs(h["psi_rad"] - h["psi_ref_rad"])[before].max() < 0.05
 
