@@ -18,7 +18,9 @@ objects):
   (per mille of the rated torque 0x6076) over the torque constant, within the drive's own
   max torque (0x6072); in QUICK STOP ACTIVE and in FAULT the drive brakes its ring to rest and
   holds it (:func:`~.drives.servo_brake_current` within 95 % of the current limit: quick stop
-  option code 6, a fault reaction that stops); otherwise no current;
+  option code 6, a fault reaction that stops; the option code 0x605A accepts 2, a drive's
+  usual default, or 6, and the emulation is 6's either way: the host sets 6); otherwise no
+  current;
 - the command deadline: RPDO1's event timer, or NMT leaving OPERATIONAL, while enabled, is a
   communication error: quick stop (abort connection option code 3);
 - encoder increments per motor turn :data:`ENCODER_INCREMENTS`, rated current half the
