@@ -196,6 +196,26 @@ def run_loop(servo, dev, drv, seconds=2.0, hook=None, controller="computed-torqu
     return rep, loop.history()
 
 
+def test_a_second_run_finds_the_drives_holding_and_flies_from_there(servo, channel):
+    # A run ends with the drives quick-stopped, holding their rings. The next run's set-up
+    # must accept that (shutdown is no CiA 402 transition from QUICK STOP ACTIVE: the second
+    # run was refused) and never let a ring go before its loop drives it.
+    dev = EmulatedServoDrives(servo, channel=channel, lockstep_dt_s=2e-3)
+    try:
+        for found in ("SWITCHED ON", "QUICK STOP ACTIVE"):  # fresh drives, then held ones
+            drv = CanopenDrive(servo, interface="virtual", channel=channel, rate_hz=500.0,
+                               wait_s=0.5, timeout_s=1.0)
+            try:
+                assert [a.state for a in dev.axes] == [found] * 3
+                rep, _ = run_loop(servo, dev, drv, seconds=1.0)
+            finally:
+                drv.close()
+            assert rep.final_state == "parked", rep.to_json()
+            assert [a.state for a in dev.axes] == ["QUICK STOP ACTIVE"] * 3
+    finally:
+        dev.close()
+
+
 def fly_with_event(servo, channel, event=None, setup=None):
     """Fly the trace for 2 s through lock-stepped emulated drives; ``event(dev)`` once at
     t = 1 s, ``setup(dev)`` before. Returns the drives (closed), the report and the history."""

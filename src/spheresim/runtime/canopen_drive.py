@@ -16,7 +16,9 @@ naming the node, the object and the values):
    = 10 (cyclic synchronous torque), each read back;
 4. the PDOs of :mod:`.cia402` (RPDO1's event timer = ``command_deadline_ms``, the drive's own
    watchdog); a fault is reset once (starting a run is the operator's act), then the drive is
-   switched on (SWITCHED ON: no torque yet, no deadline running while the loop starts); NMT
+   switched on (SWITCHED ON: no torque yet, no deadline running while the loop starts); a
+   drive found holding its ring in QUICK STOP ACTIVE (the last run's end) stays so, and one
+   found enabled is quick-stopped, so no ring is let go before the loop drives it; NMT
    operational.
 
 Each tick :meth:`write` sends RPDO1 to every drive (controlword *enable operation*, or
@@ -337,6 +339,14 @@ class CanopenDrive(Drive):
         except self._canopen.sdo.exceptions.SdoError as exc:
             self._refuse(n, f"PDO configuration refused: {exc}")
         state = cia402.state_name(self._sdo(n, 0x6041))
+        if state == "OPERATION ENABLED":  # driven by something else until now: stop it
+            self._sdo_controlword(n, cia402.CW_QUICK_STOP)
+            state = cia402.state_name(self._sdo(n, 0x6041))
+        if state == "QUICK STOP ACTIVE":
+            # Holding its ring still (the last run's end, a lost host): it stays so, and the
+            # first command enables it from there (CiA 402 transition 16), so the ring is
+            # never let go in between. (Shutdown is no transition from here.)
+            return
         if state in ("FAULT", "FAULT REACTION ACTIVE"):
             self._sdo_controlword(n, 0)
             self._sdo_controlword(n, cia402.CW_FAULT_RESET)
