@@ -50,6 +50,8 @@ __all__ = ["ENCODER_INCREMENTS", "EmulatedServoDrives"]
 
 #: Encoder increments per motor revolution of the emulated drives (a 17-bit encoder).
 ENCODER_INCREMENTS = 1 << 17
+#: The share of its current limit an emulated drive brakes with (quick stop, fault reaction).
+_BRAKE_CURRENT_FRACTION = 0.95
 
 
 def _int(value: float, bits: int) -> int:
@@ -61,17 +63,6 @@ def _int(value: float, bits: int) -> int:
 def _wrap32(value: int) -> int:
     """An integer wrapped to int32 (the position counter of a ring that turns without end)."""
     return ((value + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
-
-
-def require_servo_axes(machine: Machine, what: str) -> None:
-    """Raise InputError unless every axis of ``machine`` is a current-commanded bldc-servo
-    (what a CiA 402 drive in torque mode is)."""
-    kinds = [s.actuator.type for s in machine.spheres]
-    if any(k != "bldc-servo" for k in kinds):
-        raise InputError(
-            f"{what}: the machine's actuators are {', '.join(kinds)} (outer, middle, inner); a "
-            "CiA 402 drive in cyclic synchronous torque mode is a current-commanded servo: "
-            "expected 'bldc-servo' on every axis (e.g. --machine as-built-bldc)")
 
 
 class _Axis:
@@ -155,7 +146,7 @@ class EmulatedServoDrives:
                  lockstep_dt_s: float | None = None, max_step_s: float = 2.5e-4) -> None:
         import canopen
 
-        require_servo_axes(machine, "emulated CiA 402 drives")
+        cia402.require_servo_axes(machine, "emulated CiA 402 drives")
         self.plant = FastPlant.from_machine(machine)
         self.x = np.zeros(9)
         if q0 is not None:
@@ -163,11 +154,7 @@ class EmulatedServoDrives:
         self._work = np.zeros((5, 9))
         self.max_step_s = float(max_step_s)
         self.lockstep_dt_s = lockstep_dt_s
-        self.node_ids = tuple(int(n) for n in node_ids)
-        if len(self.node_ids) != 3 or len(set(self.node_ids)) != 3 or \
-                not all(1 <= n <= 127 for n in self.node_ids):
-            raise InputError(f"node ids {node_ids!r}: expected three different node ids "
-                             "1..127 (outer, middle, inner)")
+        self.node_ids = cia402.node_ids(node_ids, f"node ids {node_ids!r}")
         self._kt = machine.motor_array("torque_constant")
         self._limit = machine.motor_array("current_limit")
         self._rated_a = self._limit / 2.0
@@ -385,7 +372,8 @@ class EmulatedServoDrives:
                 permille = max(-a.max_permille, min(a.max_permille, a.target_permille))
                 i[j] = permille / 1000.0 * self._rated_a[j]  # rated torque / Kt = rated A
             elif a.state in ("QUICK STOP ACTIVE", "FAULT", "FAULT REACTION ACTIVE"):
-                i[j] = servo_brake_current(self.x[3 + j], 0.95 * self._limit[j])
+                i[j] = servo_brake_current(self.x[3 + j],
+                                           _BRAKE_CURRENT_FRACTION * self._limit[j])
         return i
 
     def _advance(self, dt: float) -> None:

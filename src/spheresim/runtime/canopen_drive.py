@@ -65,7 +65,6 @@ import numpy as np
 from ..errors import InputError
 from ..model.machine import Machine
 from . import cia402
-from .canopen_device import require_servo_axes
 from .drives import (
     STATUS_BRAKING,
     STATUS_CURRENT_LIMIT,
@@ -126,10 +125,7 @@ def parse_canopen_spec(spec: str) -> dict:
             ids = tuple(int(n) for n in text.split(","))
         except ValueError:
             ids = ()
-        if len(ids) != 3 or len(set(ids)) != 3 or not all(1 <= n <= 127 for n in ids):
-            raise InputError(f"--drive {spec!r}: nodes={text!r}; expected three different node "
-                             "ids 1..127 (outer, middle, inner)")
-        out["node_ids"] = ids
+        out["node_ids"] = cia402.node_ids(ids, f"--drive {spec!r}: nodes={text!r}")
     if "bitrate" in query:
         text = query["bitrate"][-1]
         if not text.isdigit() or not 10_000 <= int(text) <= 1_000_000:
@@ -198,7 +194,7 @@ class CanopenDrive(Drive):
                  timeout_s: float = 0.007, max_sync_lag: int = 3,
                  command_deadline_ms: int = 50, wait_s: float = 0.0,
                  sdo_timeout_s: float = 0.5) -> None:
-        require_servo_axes(machine, f"--drive canopen://{interface}/{channel}")
+        cia402.require_servo_axes(machine, f"--drive canopen://{interface}/{channel}")
         limit = cia402.max_rate_hz(bitrate)
         if not 0 < rate_hz <= limit:
             raise InputError(
@@ -206,11 +202,7 @@ class CanopenDrive(Drive):
                 f"{cia402.bus_bits_per_cycle()} bits a tick) need "
                 f"{100 * rate_hz / limit * 0.8:.0f} % of a {bitrate / 1e6:g} Mbit/s bus; "
                 f"expected at most {limit:.0f} Hz (80 % load), e.g. --rate-hz 500")
-        ids = tuple(node_ids)
-        if len(ids) != 3 or len(set(ids)) != 3 or not all(
-                isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= 127 for n in ids):
-            raise InputError(f"node ids {node_ids!r}: expected three different node ids 1..127 "
-                             "(outer, middle, inner)")
+        ids = cia402.node_ids(node_ids, f"node ids {node_ids!r}")
         if not 1 <= int(command_deadline_ms) <= 65535:
             raise InputError(f"command deadline {command_deadline_ms!r} ms; expected 1..65535")
         try:
@@ -218,7 +210,6 @@ class CanopenDrive(Drive):
         except ImportError:
             raise InputError("--drive canopen:// needs the canopen and python-can packages: "
                              "pip install 'spheresim[canopen]'") from None
-        self._canopen = canopen
         self.machine = machine
         self.timeout_s, self.max_sync_lag, self.wait_s = float(timeout_s), int(max_sync_lag), \
             float(wait_s)
@@ -322,8 +313,7 @@ class CanopenDrive(Drive):
                             f"mN·m / {rated_ma} mA; "
                             f"the machine file's torque constant is {kt:g} N·m/A (within 2 %)")
         n.rated_torque_nm, n.rated_current_a = rated_mnm / 1000.0, rated_ma / 1000.0
-        limit_nm = kt * min(m.motor_array("current_limit")[j],
-                            m.motor_array("peak_torque")[j] / kt)
+        limit_nm = m.ring_torque_limit[j] / m.gear_ratios[j]  # at the motor shaft
         # (within int16: the target torque 0x6071 is one)
         n.max_permille = min(32767, int(1000.0 * limit_nm / n.rated_torque_nm))
         self._sdo(n, 0x6072, value=n.max_permille)
@@ -334,9 +324,11 @@ class CanopenDrive(Drive):
         if self._sdo(n, 0x6061) != cia402.MODE_CST:
             self._refuse(n, "mode of operation display 0x6061 is not 10 (cyclic synchronous "
                             "torque)")
+        from canopen.sdo.exceptions import SdoError
+
         try:
             self._map_pdos(n, deadline_ms)
-        except self._canopen.sdo.exceptions.SdoError as exc:
+        except SdoError as exc:
             self._refuse(n, f"PDO configuration refused: {exc}")
         state = cia402.state_name(self._sdo(n, 0x6041))
         if state == "OPERATION ENABLED":  # driven by something else until now: stop it

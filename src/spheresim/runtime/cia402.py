@@ -34,12 +34,14 @@ from __future__ import annotations
 
 from fractions import Fraction
 
+from ..errors import InputError
+
 __all__ = [
     "ABORT_CONNECTION_QUICK_STOP", "CW_ENABLE_OPERATION", "CW_FAULT_RESET", "CW_QUICK_STOP",
     "CW_SHUTDOWN", "CW_SWITCH_ON", "DEVICE_TYPE_SERVO", "MODE_CST", "QUICK_STOP_HOLD",
-    "RPDO1_BYTES", "SUPPORTED_CST", "SW_FAULT", "SW_OPERATION_ENABLED", "SW_QUICK_STOP",
+    "RPDO1_BYTES", "SUPPORTED_CST", "SW_INTERNAL_LIMIT",
     "SYNC_COB_ID", "TPDO1_BYTES", "TPDO2_BYTES", "axis_dictionary", "bus_bits_per_cycle",
-    "gear_fraction", "max_rate_hz", "state_name",
+    "gear_fraction", "max_rate_hz", "node_ids", "require_servo_axes", "state_name",
 ]
 
 # Controlword commands (CiA 402, 0x6040).
@@ -48,11 +50,8 @@ CW_SWITCH_ON = 0x0007
 CW_ENABLE_OPERATION = 0x000F
 CW_QUICK_STOP = 0x0002
 CW_FAULT_RESET = 0x0080
-# Statusword bits (0x6041).
-SW_FAULT = 1 << 3
-SW_QUICK_STOP = 1 << 5  # 0 = quick stop active
+# Statusword bit 11 (0x6041): internal limit active (the states: state_name).
 SW_INTERNAL_LIMIT = 1 << 11
-SW_OPERATION_ENABLED = 0x0027  # with mask 0x6F
 # Modes and options.
 MODE_CST = 10                   # 0x6060: cyclic synchronous torque
 SUPPORTED_CST = 1 << 9          # 0x6502 bit of CST
@@ -70,6 +69,37 @@ _STATES = (
     ("OPERATION ENABLED", 0x6F, 0x27), ("QUICK STOP ACTIVE", 0x6F, 0x07),
     ("FAULT REACTION ACTIVE", 0x4F, 0x0F), ("FAULT", 0x4F, 0x08),
 )
+
+
+def node_ids(value, what: str) -> tuple[int, int, int]:
+    """``value`` as three different CANopen node ids 1..127 (outer, middle, inner drives).
+
+    Raises
+    ------
+    InputError
+        ``what`` and the value, and what was expected.
+    """
+    try:
+        ids = tuple(value)
+        ok = len(ids) == 3 and len(set(ids)) == 3 and all(
+            isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= 127 for n in ids)
+    except TypeError:
+        ok = False
+    if not ok:
+        raise InputError(f"{what}: expected three different node ids 1..127 (outer, middle, "
+                         "inner)")
+    return ids
+
+
+def require_servo_axes(machine, what: str) -> None:
+    """Raise InputError unless every axis of ``machine`` is a current-commanded bldc-servo
+    (what a CiA 402 drive in torque mode is)."""
+    kinds = [s.actuator.type for s in machine.spheres]
+    if any(k != "bldc-servo" for k in kinds):
+        raise InputError(
+            f"{what}: the machine's actuators are {', '.join(kinds)} (outer, middle, inner); a "
+            "CiA 402 drive in cyclic synchronous torque mode is a current-commanded servo: "
+            "expected 'bldc-servo' on every axis (e.g. --machine as-built-bldc)")
 
 
 def state_name(statusword: int) -> str:
