@@ -118,6 +118,64 @@ def test_drive_refuses_drives_that_disagree_with_the_machine_file(servo, channel
         assert all(a.state != "OPERATION ENABLED" for a in dev.axes)
 
 
+@pytest.mark.parametrize("objects, message", [
+    # reversed position and velocity: the controller's feedback would push the rings away
+    ({(0x607E, 0): 0xC0}, r"polarity 0x607E = 0xC0 reverses the reported position and "
+                          r"velocity against the torque; expected bits 6 and 7 clear"),
+    ({(0x607E, 0): 0x40}, r"polarity 0x607E = 0x40 reverses the reported velocity against"),
+    # CiA 402's unit codes (prefix, unit, time unit): a drive set to tenths of a degree, one
+    # reporting rpm (0x00B44700, the default of drives that offer only rpm)
+    ({(0x60A8, 0): 0xFF410000}, r"SI unit position 0x60A8 = 0xFF410000 \(10\^-1 degree\); "
+                                r"expected 0x00B50000 \(increments\)"),
+    ({(0x60A9, 0): 0x00B44700}, r"SI unit velocity 0x60A9 = 0x00B44700 \(revolution/min\); "
+                                r"expected 0x00B50300 \(increments/s\)"),
+    # the older factor group: user units of 1/10 increment, velocity in another unit
+    ({(0x6093, 1): 10, (0x6093, 2): 1}, r"position factor 0x6093 = 10/1; expected 1"),
+    ({(0x6094, 1): 60, (0x6094, 2): 131072}, r"velocity encoder factor 0x6094 = 60/131072"),
+])
+def test_drive_refuses_drives_reporting_in_other_units(servo, channel, objects, message):
+    # A drive reporting its position in other units gives wrong angles, and the velocity check
+    # (C7) cannot see it when the velocity is wrong alike: refused before anything is enabled,
+    # naming the node, the object, its value and what is expected.
+    with EmulatedServoDrives(servo, channel=channel, lockstep_dt_s=2e-3,
+                             objects=objects) as dev:
+        with pytest.raises(DriveError, match=r"^CANopen node 1 \(outer ring\): " + message):
+            CanopenDrive(servo, interface="virtual", channel=channel, rate_hz=500.0)
+        assert all(a.state != "OPERATION ENABLED" for a in dev.axes)
+
+
+def test_drive_accepts_unit_objects_at_their_defaults_or_absent(servo, channel):
+    from canopen.sdo.exceptions import SdoAbortedError
+
+    # The emulated drives have no 0x6093 / 0x6094 (as drives with 0x60A8 / 0x60A9): the host
+    # reads them as absent (SDO abort "object does not exist") and flies.
+    dev, drv = lockstep(servo, channel)
+    try:
+        with pytest.raises(SdoAbortedError) as absent:
+            drv.nodes[0].node.sdo.upload(0x6093, 1)
+        assert absent.value.code == 0x06020000
+    finally:
+        drv.close()
+        dev.close()
+    # The older factor group present, at 1 (any numerator equal to its divisor).
+    dev, drv = lockstep(servo, channel, objects={(0x6093, 1): 4096, (0x6093, 2): 4096,
+                                                 (0x6094, 1): 7, (0x6094, 2): 7})
+    try:
+        assert [a.state for a in dev.axes] == ["SWITCHED ON"] * 3
+    finally:
+        drv.close()
+        dev.close()
+
+
+def test_si_units_are_described_as_cia402_codes_them():
+    # Values from drive manuals: rpm and its decimal prefixes, tenths of a degree.
+    assert cia402.describe_si_unit(0x00B44700) == "revolution/min"
+    assert cia402.describe_si_unit(0xFDB44700) == "10^-3 revolution/min"
+    assert cia402.describe_si_unit(0xFF410000) == "10^-1 degree"
+    assert cia402.describe_si_unit(cia402.SI_VELOCITY_INCREMENTS_PER_S) == "increments/s"
+    assert cia402.describe_si_unit(0) == "no unit"
+
+
 # --------------------------------------------------------------------------------------------
 # what it carries
 # --------------------------------------------------------------------------------------------

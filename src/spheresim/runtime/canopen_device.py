@@ -24,11 +24,15 @@ objects):
 - the command deadline: RPDO1's event timer, or NMT leaving OPERATIONAL, while enabled, is a
   communication error: quick stop (abort connection option code 3);
 - encoder increments per motor turn :data:`ENCODER_INCREMENTS`, rated current half the
-  machine's current limit, rated torque the torque constant times it.
+  machine's current limit, rated torque the torque constant times it;
+- units: CiA 402's present unit objects (polarity 0x607E, SI units 0x60A8 / 0x60A9, at
+  increments and increments per second); the older factor group (0x6093, 0x6094) is absent
+  unless ``objects`` sets it. The polarity is honoured (a set bit 7 or 6 negates the reported
+  position or velocity); the other unit objects are only reported.
 
 Test hooks: :meth:`fault` (a drive fault, with an EMCY), :meth:`silence` / :meth:`resume`
 (stop or resume sending the transmit PDOs, keep simulating), :meth:`quick_stop_input` (the
-drive's own quick-stop input).
+drive's own quick-stop input), ``objects`` (drives configured otherwise).
 """
 
 from __future__ import annotations
@@ -139,11 +143,16 @@ class EmulatedServoDrives:
         command deadline in wall time even when no SYNC comes.
     max_step_s : float
         Largest integration step (s), as :class:`~.drives.SimDrive`'s.
+    objects : dict, optional
+        ``{(index, subindex): value}`` the drives hold at start instead of their defaults (sub
+        0 for a variable), e.g. ``{(0x607E, 0): 0xC0}`` for a reversed drive; an object of the
+        older factor group (0x6093, 0x6094) named here is present.
     """
 
     def __init__(self, machine: Machine, *, interface: str = "virtual",
                  channel: str = "spheresim", node_ids=(1, 2, 3), q0=None,
-                 lockstep_dt_s: float | None = None, max_step_s: float = 2.5e-4) -> None:
+                 lockstep_dt_s: float | None = None, max_step_s: float = 2.5e-4,
+                 objects: dict | None = None) -> None:
         import canopen
 
         cia402.require_servo_axes(machine, "emulated CiA 402 drives")
@@ -179,8 +188,14 @@ class EmulatedServoDrives:
         self.network = canopen.Network()
         self.network.connect(interface=interface, channel=channel, receive_own_messages=False)
         self.nodes = []
+        objects = dict(objects or {})
+        self._polarity = int(objects.get((0x607E, 0), 0))
         for j, nid in enumerate(self.node_ids):
-            node = canopen.LocalNode(nid, cia402.axis_dictionary())
+            od = cia402.axis_dictionary()
+            for index in (0x6093, 0x6094):
+                if not any(key[0] == index for key in objects):
+                    del od[index]
+            node = canopen.LocalNode(nid, od)
             self.network.add_node(node)
             node.add_read_callback(self._reader(j))
             node.add_write_callback(self._writer(j))
@@ -189,10 +204,13 @@ class EmulatedServoDrives:
                     (0x6502, 0, cia402.SUPPORTED_CST), (0x608F, 1, ENCODER_INCREMENTS),
                     (0x608F, 2, 1), (0x6091, 1, motor_revs), (0x6091, 2, shaft_revs),
                     (0x6075, 0, round(self._rated_a[j] * 1000)),
-                    (0x6076, 0, round(self._kt[j] * self._rated_a[j] * 1000))):
-                od = node.object_dictionary.get_variable(index, sub)
-                assert od is not None  # (all in cia402.axis_dictionary)
-                node.data_store.setdefault(index, {})[sub] = od.encode_raw(value)
+                    (0x6076, 0, round(self._kt[j] * self._rated_a[j] * 1000)),
+                    *((index, sub, value) for (index, sub), value in objects.items())):
+                var = node.object_dictionary.get_variable(index, sub)
+                if var is None:
+                    raise InputError(f"objects: 0x{index:04X}:{sub} is not an object of the "
+                                     "emulated drives (cia402.axis_dictionary)")
+                node.data_store.setdefault(index, {})[sub] = var.encode_raw(value)
             node.nmt.state = "PRE-OPERATIONAL"
             self.nodes.append(node)
         self.network.subscribe(cia402.SYNC_COB_ID, self._on_sync)
@@ -261,9 +279,11 @@ class EmulatedServoDrives:
         if index == 0x6061:
             return a.mode
         if index == 0x6064:
-            return _wrap32(round(x[j] * self._inc_per_rad[j]))
+            sign = -1 if self._polarity & cia402.POLARITY_POSITION else 1
+            return _wrap32(round(sign * x[j] * self._inc_per_rad[j]))
         if index == 0x606C:
-            return _int(x[3 + j] * self._inc_per_rad[j] * self.velocity_scale, 32)
+            sign = -1 if self._polarity & cia402.POLARITY_VELOCITY else 1
+            return _int(sign * x[3 + j] * self._inc_per_rad[j] * self.velocity_scale, 32)
         if index == 0x6078:
             return _int(1000.0 * x[6 + j] / self._rated_a[j], 16)
         if index == 0x6077:

@@ -9,7 +9,9 @@ naming the node, the object and the values):
 2. the drive's gear ratio 0x6091 must be the machine file's, and its rated torque over rated
    current (0x6076 / 0x6075) the machine's torque constant within 2 %: the machine description
    is what the controller was designed on, and a drive that disagrees with it would be driven
-   wrong;
+   wrong; its position and velocity must be reported in increments and increments per
+   second, not reversed (polarity 0x607E, SI units 0x60A8 / 0x60A9, the older factors 0x6093 /
+   0x6094, each if the drive has it: :func:`~.cia402.unit_problems`);
 3. the drive's own torque limit 0x6072 is set to the machine's current limit (a second limit
    behind the host's command limiter); quick stop option code 0x605A = 6 (stop and hold);
    abort connection option code 0x6007 = 3 (a communication error is a quick stop); mode 0x6060
@@ -86,6 +88,8 @@ logging.getLogger("canopen").addHandler(logging.NullHandler())
 INTERFACES = ("socketcan", "pcan", "kvaser", "ixxat", "vector", "slcan", "virtual",
               "udp_multicast")
 _QUARTER_TURN = 0.25
+# SDO abort codes of an object the drive does not have (CiA 301): object, sub-index.
+_NO_SUCH_OBJECT = (0x06020000, 0x06090011)
 #: Consecutive SYNCs whose reported velocity disagrees with the positions (by more than
 #: 0.1 rad/s + 20 %) that make a ``velocity_unit`` fault.
 VELOCITY_MISMATCH_CYCLES = 25
@@ -282,6 +286,18 @@ class CanopenDrive(Drive):
                              f"written {value}")
         return got
 
+    def _sdo_optional(self, n: _Node, index: int, sub: int | None = None) -> int | None:
+        """Read an optional object of node ``n``: None when the drive does not have it."""
+        from canopen.sdo.exceptions import SdoAbortedError
+
+        try:
+            return self._sdo(n, index, sub)
+        except DriveError as exc:
+            cause = exc.__cause__
+            if isinstance(cause, SdoAbortedError) and cause.code in _NO_SUCH_OBJECT:
+                return None
+            raise
+
     @staticmethod
     def _axis_name(n: _Node) -> str:
         return ("outer", "middle", "inner")[n.axis]
@@ -306,6 +322,12 @@ class CanopenDrive(Drive):
         if increments == 0 or revs == 0:
             self._refuse(n, f"encoder resolution 0x608F = {increments}/{revs}")
         n.inc_per_rad = increments / revs * gear / (2 * math.pi)
+        # The positions and velocities are taken in increments: a drive set to other units
+        # (or reversed) would be flown on wrong angles, and the velocity check (C7) cannot see
+        # a position and velocity that are wrong alike.
+        problems = cia402.unit_problems(lambda *obj: self._sdo_optional(n, *obj))
+        if problems:
+            self._refuse(n, "; ".join(problems))
         rated_ma, rated_mnm = self._sdo(n, 0x6075), self._sdo(n, 0x6076)
         kt = self._kt[j]
         if rated_ma == 0 or abs(rated_mnm / rated_ma - kt) > 0.02 * kt:

@@ -28,6 +28,20 @@ Units (the CiA 402 defaults, with the factor group at 1): torque in per mille of
 rated torque (0x6076, mN·m), current in per mille of its rated current (0x6075, mA), position in
 encoder increments (0x608F: increments per motor revolutions), velocity in increments per
 second, gear ratio 0x6091 as motor revolutions per shaft (ring) revolutions.
+
+A drive can be set to report in other units, and the objects that say so are optional, so the
+host reads each one the drive has and needs (:func:`unit_problems`):
+
+- polarity 0x607E: bits 7 (position) and 6 (velocity) clear. A set bit turns the reported
+  position or velocity against the torque, and the controller's feedback would push the ring
+  away from its reference;
+- SI unit position 0x60A8 = :data:`SI_POSITION_INCREMENTS` and SI unit velocity 0x60A9 =
+  :data:`SI_VELOCITY_INCREMENTS_PER_S` (prefix, unit and time unit in bytes 3, 2 and 1, as
+  CiA 402 codes them: :func:`describe_si_unit`);
+- the older factor group's position factor 0x6093 and velocity encoder factor 0x6094 at 1
+  (numerator = divisor).
+
+A drive without one of these objects reports in the default units.
 """
 
 from __future__ import annotations
@@ -38,10 +52,12 @@ from ..errors import InputError
 
 __all__ = [
     "ABORT_CONNECTION_QUICK_STOP", "CW_ENABLE_OPERATION", "CW_FAULT_RESET", "CW_QUICK_STOP",
-    "CW_SHUTDOWN", "CW_SWITCH_ON", "DEVICE_TYPE_SERVO", "MODE_CST", "QUICK_STOP_HOLD",
-    "RPDO1_BYTES", "SUPPORTED_CST", "SW_INTERNAL_LIMIT",
+    "CW_SHUTDOWN", "CW_SWITCH_ON", "DEVICE_TYPE_SERVO", "MODE_CST", "POLARITY_POSITION",
+    "POLARITY_VELOCITY", "QUICK_STOP_HOLD", "RPDO1_BYTES", "SI_POSITION_INCREMENTS",
+    "SI_VELOCITY_INCREMENTS_PER_S", "SUPPORTED_CST", "SW_INTERNAL_LIMIT",
     "SYNC_COB_ID", "TPDO1_BYTES", "TPDO2_BYTES", "axis_dictionary", "bus_bits_per_cycle",
-    "gear_fraction", "max_rate_hz", "node_ids", "require_servo_axes", "state_name",
+    "describe_si_unit", "gear_fraction", "max_rate_hz", "node_ids", "require_servo_axes",
+    "state_name", "unit_problems",
 ]
 
 # Controlword commands (CiA 402, 0x6040).
@@ -59,6 +75,12 @@ QUICK_STOP_HOLD = 6             # 0x605A: stop on the quick-stop ramp and stay i
                                 #   ACTIVE (the ring is held still, not let go)
 ABORT_CONNECTION_QUICK_STOP = 3  # 0x6007: communication error -> quick stop
 DEVICE_TYPE_SERVO = 0x00020192  # 0x1000: CiA 402, servo drive
+# Units (0x60A8 / 0x60A9: prefix, unit, time unit, 0 in bytes 3..0; CiA 402's unit codes).
+SI_POSITION_INCREMENTS = 0x00B50000        # encoder increments
+SI_VELOCITY_INCREMENTS_PER_S = 0x00B50300  # encoder increments per second
+POLARITY_POSITION, POLARITY_VELOCITY = 0x80, 0x40  # 0x607E bits
+_SI_UNITS = {0x00: "", 0x01: "m", 0x03: "s", 0x10: "rad", 0x41: "degree", 0x46: "h",
+             0x47: "min", 0xB4: "revolution", 0xB5: "increments", 0xAC: "step"}
 SYNC_COB_ID = 0x80
 RPDO1_BYTES, TPDO1_BYTES, TPDO2_BYTES = 4, 8, 6
 
@@ -115,6 +137,52 @@ def gear_fraction(ratio: float) -> tuple[int, int]:
     shaft revolutions), the nearest fraction with a denominator up to 1000."""
     f = Fraction(float(ratio)).limit_denominator(1000)
     return f.numerator, f.denominator
+
+
+def describe_si_unit(value: int) -> str:
+    """A CiA 402 SI unit (0x60A8, 0x60A9) in words, e.g. ``0xFFB44700`` -> ``"10^-1
+    revolution/min"``."""
+    prefix = (value >> 24) & 0xFF
+    prefix = prefix - 256 if prefix > 127 else prefix
+    unit, per = (value >> 16) & 0xFF, (value >> 8) & 0xFF
+    text = _SI_UNITS.get(unit, f"unit 0x{unit:02X}") or "no unit"
+    if per:
+        text += "/" + _SI_UNITS.get(per, f"unit 0x{per:02X}")
+    return (f"10^{prefix} " if prefix else "") + text
+
+
+def unit_problems(read) -> list[str]:
+    """What makes a drive report in units other than the host's (module docstring), each as
+    ``"object 0x....: value; expected ..."``; empty when none.
+
+    ``read(index, subindex=None)`` returns the drive's value of an object (a variable, or a
+    record's sub-index), or None for an object the drive does not have.
+    """
+    problems = []
+    polarity = read(0x607E)
+    if polarity is not None and polarity & (POLARITY_POSITION | POLARITY_VELOCITY):
+        reversed_ = " and ".join(what for bit, what in ((POLARITY_POSITION, "position"),
+                                                          (POLARITY_VELOCITY, "velocity"))
+                                 if polarity & bit)
+        problems.append(
+            f"polarity 0x607E = 0x{polarity:02X} reverses the reported {reversed_} against "
+            "the torque; "
+            "expected bits 6 and 7 clear (a motor's direction is the drive's motor setting, "
+            "which turns torque and position together)")
+    for index, want, what in ((0x60A8, SI_POSITION_INCREMENTS, "position"),
+                              (0x60A9, SI_VELOCITY_INCREMENTS_PER_S, "velocity")):
+        value = read(index)
+        if value is not None and value != want:
+            problems.append(f"SI unit {what} 0x{index:04X} = 0x{value:08X} "
+                            f"({describe_si_unit(value)}); expected 0x{want:08X} "
+                            f"({describe_si_unit(want)})")
+    for index, what in ((0x6093, "position factor"), (0x6094, "velocity encoder factor")):
+        numerator = read(index, 1)
+        divisor = read(index, 2) if numerator is not None else None
+        if divisor is not None and numerator != divisor:
+            problems.append(f"{what} 0x{index:04X} = {numerator}/{divisor}; expected 1 "
+                            "(numerator = divisor: increments, not user units)")
+    return problems
 
 
 def _frame_bits(data_bytes: int) -> int:
@@ -179,6 +247,9 @@ def axis_dictionary():
             (0x6076, "Motor rated torque", dt.UNSIGNED32, "rw", 0),
             (0x6077, "Torque actual value", dt.INTEGER16, "ro", 0),
             (0x6078, "Current actual value", dt.INTEGER16, "ro", 0),
+            (0x607E, "Polarity", dt.UNSIGNED8, "rw", 0),
+            (0x60A8, "SI unit position", dt.UNSIGNED32, "rw", SI_POSITION_INCREMENTS),
+            (0x60A9, "SI unit velocity", dt.UNSIGNED32, "rw", SI_VELOCITY_INCREMENTS_PER_S),
             (0x6502, "Supported drive modes", dt.UNSIGNED32, "ro", 0)):
         od.add_object(var(name, index, 0, data_type, access, default))
     record("Position encoder resolution", 0x608F, [
@@ -187,6 +258,11 @@ def axis_dictionary():
     record("Gear ratio", 0x6091, [
         ("Motor revolutions", 1, dt.UNSIGNED32, "rw", 1),
         ("Shaft revolutions", 2, dt.UNSIGNED32, "rw", 1)])
+    # (the older factor group: optional, and absent from drives that have 0x60A8 / 0x60A9)
+    record("Position factor", 0x6093, [
+        ("Numerator", 1, dt.UNSIGNED32, "rw", 1), ("Divisor", 2, dt.UNSIGNED32, "rw", 1)])
+    record("Velocity encoder factor", 0x6094, [
+        ("Numerator", 1, dt.UNSIGNED32, "rw", 1), ("Divisor", 2, dt.UNSIGNED32, "rw", 1)])
     for n in range(2):  # two receive and two transmit PDOs, CiA 301 layout
         for com, mapping, kind in ((0x1400 + n, 0x1600 + n, "RPDO"),
                                    (0x1800 + n, 0x1A00 + n, "TPDO")):
