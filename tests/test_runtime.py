@@ -4,6 +4,7 @@ blocks), property tests over random input streams, and a short run on the real c
 
 Every scenario must end parked or in e-stop with no limit exceeded (:func:`assert_safe`)."""
 
+import dataclasses
 import math
 import socket
 import time
@@ -400,18 +401,38 @@ def test_a_drive_that_fails_estops(machine):
     assert np.all(h["v_outer_V"][h["t_s"] >= 1.5] == 0)
 
 
+class Stuck(SimDrive):
+    """The machine, with its inner ring jammed where it is from 1.5 s on (an obstacle)."""
+
+    def tick(self, t_s):
+        super().tick(t_s)
+        if t_s > 1.5:
+            if not hasattr(self, "jam"):
+                self.jam = self.x[2]
+            self.x[2], self.x[5] = self.jam, 0.0
+
+
+def test_a_ring_that_jams_e_stops_the_machine_at_once(machine):
+    # The momentum observer: the ring stopped by something the model does not know is a
+    # torque it does not explain, at the first feedback after the jam.
+    loop = make_loop(PacedTraceSource(synthetic_trace(4.0, roll_rate=0.8)), machine,
+                     drive=Stuck(machine))
+    rep = loop.run(4.0)
+    assert rep.final_state == "estop"
+    assert "the inner ring does not move as the machine file says" in rep.details[
+        "estop_reason"]
+    t_estop = [x[0] for x in rep.transitions if x[2] == "estop"][0]
+    assert 1.5 < t_estop <= 1.503
+    peak, limit = (np.array(rep.details["model_residual"][k]) for k in ("peak_nm", "limit_nm"))
+    assert peak[2] > limit[2] and (peak[:2] < 0.2 * limit[:2]).all()  # the inner ring's only
+
+
 def test_a_ring_that_cannot_move_latches_a_tracking_fault(machine):
-    tr = synthetic_trace(4.0, roll_rate=0.8)
-
-    class Stuck(SimDrive):
-        def tick(self, t_s):
-            super().tick(t_s)
-            if t_s > 1.5:  # the inner ring jams where it is
-                if not hasattr(self, "jam"):
-                    self.jam = self.x[2]
-                self.x[2], self.x[5] = self.jam, 0.0
-
-    loop = make_loop(PacedTraceSource(tr), machine, drive=Stuck(machine))
+    # Behind the observer (at its loosest, a jam's residual stays within the torque limit)
+    # the tracking error still catches a ring that does not follow.
+    loose = dataclasses.replace(FAST, max_model_residual_fraction=1.0)
+    loop = make_loop(PacedTraceSource(synthetic_trace(4.0, roll_rate=0.8)), machine,
+                     drive=Stuck(machine), supervisor_config=loose)
     rep = loop.run(4.0)
     assert rep.final_state in ("parked", "estop")
     assert any("tracking error of the inner ring" in f[1] for f in rep.details["faults"])

@@ -3,6 +3,7 @@ protocol stack (python-can, canopen) against emulated drives: set-up checks, the
 carries, the real-time loop flying and parking through it, and the hazards: a drive that
 faults, stops by itself, falls silent, a host that dies, a forger on the bus."""
 
+import dataclasses
 import itertools
 import math
 import struct
@@ -240,7 +241,7 @@ def test_feedback_and_commands_match_a_simulated_machine_given_the_same_currents
 # --------------------------------------------------------------------------------------------
 # the loop through it, and the hazards
 # --------------------------------------------------------------------------------------------
-def run_loop(servo, dev, drv, seconds=2.0, hook=None, controller="computed-torque"):
+def run_loop(servo, dev, drv, seconds=2.0, hook=None, controller="computed-torque", config=CFG):
     class Src(PacedTraceSource):
         def poll(self, now):
             if hook is not None:
@@ -249,7 +250,7 @@ def run_loop(servo, dev, drv, seconds=2.0, hook=None, controller="computed-torqu
 
     loop = RealTimeLoop(Src(trace(seconds)), servo, drive=drv, rate_hz=500.0,
                         clock=FakeClock(2e-3), controller=controller, cueing="attitude",
-                        supervisor_config=CFG, keyboard=False, record=True)
+                        supervisor_config=config, keyboard=False, record=True)
     rep = loop.run(seconds)
     return rep, loop.history()
 
@@ -274,10 +275,11 @@ def test_a_second_run_finds_the_drives_holding_and_flies_from_there(servo, chann
         dev.close()
 
 
-def fly_with_event(servo, channel, event=None, setup=None):
-    """Fly the trace for 2 s through lock-stepped emulated drives; ``event(dev)`` once at
-    t = 1 s, ``setup(dev)`` before. Returns the drives (closed), the report and the history."""
-    dev, drv = lockstep(servo, channel)
+def fly_with_event(servo, channel, event=None, setup=None, config=CFG, **kw):
+    """Fly the trace for 2 s through lock-stepped emulated drives (``kw``: theirs); ``event(dev)``
+    once at t = 1 s, ``setup(dev)`` before. Returns the drives (closed), the report and the
+    history."""
+    dev, drv = lockstep(servo, channel, **kw)
     if setup is not None:
         setup(dev)
 
@@ -286,7 +288,7 @@ def fly_with_event(servo, channel, event=None, setup=None):
             event(dev)
 
     try:
-        rep, h = run_loop(servo, dev, drv, hook=hook)
+        rep, h = run_loop(servo, dev, drv, hook=hook, config=config)
     finally:
         drv.close()
         dev.close()
@@ -339,20 +341,46 @@ def test_a_drive_that_stops_by_itself_e_stops_the_whole_machine(servo, channel):
     np.testing.assert_allclose(dev.rates, 0.0, atol=1e-3)
 
 
-def test_a_drive_reporting_velocity_in_another_unit_e_stops_the_machine(servo, channel):
+@pytest.mark.parametrize("observer", ["default", "loosest"])
+def test_a_drive_reporting_velocity_in_another_unit_e_stops_the_machine(servo, channel,
+                                                                        observer):
     # A drive left reporting its velocity in rpm (a common default) instead of increments per
-    # second gives rates 2000 times too small: the host compares them with the positions, and
-    # once they disagree for 25 SYNCs the feedback is not trusted again in the run: the
-    # supervisor e-stops (the drives then stop on their own encoders), rather than parking on
-    # blind rates.
+    # second, without saying so in 0x60A9, gives rates 2000 times too small. Two checks see
+    # it: the momentum observer (rings that turn with no momentum: a torque the model does not
+    # explain) and, behind it, the drive's own comparison with the positions (25 SYNCs of
+    # disagreement make the feedback untrusted for the run). Either way the supervisor
+    # e-stops (the drives then stop on their own encoders), rather than parking on blind rates.
     def rpm(dev):
         dev.velocity_scale = 60.0 / ENCODER_INCREMENTS
 
-    dev, rep, _ = fly_with_event(servo, channel, setup=rpm)
+    config = CFG if observer == "default" else dataclasses.replace(
+        CFG, max_model_residual_fraction=1.0)
+    dev, rep, _ = fly_with_event(servo, channel, setup=rpm, config=config)
     assert rep.final_state == "estop", rep.to_json()
-    assert "feedback" in rep.details["estop_reason"]
     assert [x[0] for x in rep.transitions if x[2] == "estop"][0] < 0.3
-    assert rep.details["drive"]["rejected"].get("velocity_unit", 0) >= 1
+    if observer == "default":
+        assert "does not move as the machine file says" in rep.details["estop_reason"]
+    else:
+        assert "feedback missing or invalid" in rep.details["estop_reason"]
+        assert rep.details["drive"]["rejected"].get("velocity_unit", 0) >= 1
+    np.testing.assert_allclose(dev.rates, 0.0, atol=1e-3)
+
+
+def test_reversed_feedback_the_start_check_missed_is_e_stopped_by_the_observer(
+        servo, channel, monkeypatch):
+    # A drive reversing its position and velocity by a setting the start-up check does not
+    # know (here: the check bypassed). The controller's feedback then pushes the rings away
+    # from their references; measured without the observer, a tracking fault came at 0.21 s,
+    # the e-stop at 0.46 s, with the rings at rest up to 70 deg from home (docs/safety.md
+    # C10). The observer sees the torque that moves the rings the wrong way.
+    monkeypatch.setattr(cia402, "unit_problems", lambda read: [])
+    dev, rep, _ = fly_with_event(servo, channel, objects={(0x607E, 0): 0xC0})
+    assert rep.final_state == "estop", rep.to_json()
+    assert "does not move as the machine file says" in rep.details["estop_reason"]
+    engaged = [x[0] for x in rep.transitions if x[2] == "engaged"][0]
+    t_estop = [x[0] for x in rep.transitions if x[2] == "estop"][0]
+    assert t_estop - engaged < 0.1
+    assert np.abs(np.degrees(dev.angles)).max() < 2.0  # the reference stays near home
     np.testing.assert_allclose(dev.rates, 0.0, atol=1e-3)
 
 

@@ -229,6 +229,10 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--drive-timeout-ms", type=float, default=20.0,
                    help="no fresh drive feedback for this long -> e-stop (ms; default 20; more "
                         "than the jitter tolerance plus one period)")
+    p.add_argument("--max-model-residual", type=float, default=25.0, metavar="PERCENT",
+                   help="a real drive's machine moving with more torque than its machine file "
+                        "explains -> e-stop: the threshold, %% of each ring's torque limit "
+                        "(default 25; a reversed or mis-scaled feedback, a collision, a jam)")
     p.add_argument("--command-token",
                    help="the operator's token for RESET/START on the command port (4-32 "
                         "printable characters; default: a random one, printed at start)")
@@ -329,6 +333,9 @@ def cmd_run(args) -> int:
         raise InputError(f"--drive-timeout-ms {args.drive_timeout_ms:g}: expected more than the "
                          f"jitter tolerance plus one period ({args.drive_jitter_ms + period_ms:g}"
                          " ms) and at most 2000 ms")
+    if not 0.0 < args.max_model_residual <= 100.0:
+        raise InputError(f"--max-model-residual {args.max_model_residual:g}: expected a "
+                         "percentage of the rings' torque limits in (0, 100]")
     if args.allow_remote and not (args.drive.startswith("udp:") or
                                   args.source.split(":", 1)[0].lower() in LIVE_SCHEMES):
         raise InputError(f"--allow-remote applies to the UDP sources ({LIVE_FORMS}) and the UDP "
@@ -386,7 +393,8 @@ def cmd_run(args) -> int:
                             announce=lambda msg: print(f"spheresim run: {msg}",
                                                        file=sys.stderr, flush=True),
                             supervisor_config=SupervisorConfig(
-                                drive_timeout_s=args.drive_timeout_ms * 1e-3),
+                                drive_timeout_s=args.drive_timeout_ms * 1e-3,
+                                max_model_residual_fraction=args.max_model_residual / 100.0),
                             clock=MonotonicClock(1.0 / args.rate_hz,
                                                  spin_s=args.spin_us * 1e-6),
                             affinity=args.affinity, sched=args.sched, floor_s=floor_s,
@@ -433,6 +441,8 @@ def cmd_run(args) -> int:
             print(note)
         if out.get("drive", {}).get("kind") in ("udp", "canopen"):
             print(drive_line(out["drive"]))
+        if out.get("model_residual"):
+            print(model_line(out["model_residual"]))
         print(_realtime_line(out))
         if "floor" in out:
             print(_floor_line(out["floor"]))
@@ -463,6 +473,17 @@ def drive_line(stats: dict) -> str:
     return (f"drive udp: {stats['sent']} commands, {stats['accepted']} of {stats['received']} "
             f"feedback packets accepted, {stats['stale_reads']} stale reads, rejected "
             f"{rejected}, send errors {stats['send_errors']}")
+
+
+def model_line(residual: dict) -> str:
+    """One line of the momentum observer's peaks for the run's summary (``residual``: the run
+    report's ``model_residual``)."""
+    from ..model.machine import AXES
+
+    peaks = ", ".join(f"{a} {r:.0f}" for a, r in zip(AXES, residual["peak_nm"], strict=True))
+    limits = ", ".join(f"{r:.0f}" for r in residual["limit_nm"])
+    return (f"model: largest torque the machine file does not explain {peaks} N·m "
+            f"(e-stop beyond {limits} N·m)")
 
 
 #: The cue-quality block of a run without a tick log to compute it from.

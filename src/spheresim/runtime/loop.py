@@ -73,7 +73,7 @@ from ..cueing import (
     known_flight,
 )
 from ..errors import InputError
-from ..model.machine import Machine, load_machine
+from ..model.machine import AXES, Machine, load_machine
 from . import front_ring as fr
 from . import rtcore, steady
 from ._blas import blas_single_thread
@@ -83,6 +83,7 @@ from .drives import Drive, DriveFeedback, SimDrive
 from .front_half import FrontHalf
 from .live_chain import LiveChain
 from .log import COLUMNS, ROW_GROUPS, ROW_WIDTH, RunLog, decode_rows
+from .momentum_observer import MomentumObserver
 from .paths import HomePath, SoftStart
 from .rtenv import RealTimeEnvironment, sleeping_pacing
 from .states import MODES, STATES
@@ -397,6 +398,13 @@ class RealTimeLoop:
         #: The drive when it is the simulated drive itself (not a subclass): advanced in place,
         #: read by the steady tick without a DriveFeedback.
         self._sim_drive = self.drive if type(self.drive) is SimDrive else None
+        #: Whether a real drive's machine moves as its file says (the simulated drive's
+        #: machine is its file: none there). Samples more than 10 ticks apart start it anew.
+        self._observer = (None if self._sim_drive is not None else MomentumObserver(
+            self.machine, bandwidth_rad_s=self.config.model_bandwidth_rad_s,
+            max_residual_fraction=self.config.max_model_residual_fraction,
+            max_gap_s=10 * self.h))
+        self._model_tripped = False
         #: Ticks the steady tick flew (the others ran the Python step).
         self.fast_ticks = 0
         self._fast_modes = np.zeros(len(MODES), dtype=np.int64)
@@ -498,6 +506,7 @@ class RealTimeLoop:
             drive.tick(t)
             if not sim:
                 fb = drive.read()
+                self._watch_model(t, fb)
             exchanged = True
         except Exception as exc:
             self._exceptions["drive"] = self._exceptions.get("drive", 0) + 1
@@ -536,6 +545,20 @@ class RealTimeLoop:
                 self._event(t, "exception", block="drive", error=repr(exc)[:300])
                 sup.estop(f"drive failed: {exc!r}"[:200])
         self._control(t, fb)
+
+    def _watch_model(self, t: float, fb) -> None:
+        """The momentum observer on this tick's fresh feedback; a torque the machine file
+        does not explain e-stops the machine while it is driven (docs/safety.md M21)."""
+        obs = self._observer
+        if obs is None or fb is None or not fb.ok:
+            return
+        ring = obs.update(t, fb.angles, fb.rates, fb.currents)
+        sup = self.supervisor
+        if ring and not self._model_tripped and sup.state not in ("idle", "estop"):
+            self._model_tripped = True
+            self._event(t, "model_mismatch", ring=AXES[ring - 1],
+                        residual_nm=[round(float(r), 1) for r in obs.residual_nm])
+            sup.estop(obs.reason(ring))
 
     def _steady_buffers(self, each) -> tuple[steady.SteadyBuffers, dict[str, np.ndarray]]:
         """The steady tick's handle on the loop's, the supervisor's, the controller's and the
@@ -1219,6 +1242,9 @@ class RealTimeLoop:
             "front_half": "worker" if self._worker is not None else "loop",
             "source_events_not_logged": int(fs.get("events_not_logged", 0)),
             "drive": self.drive.stats,
+            "model_residual": (None if self._observer is None else {
+                "peak_nm": [round(float(r), 1) for r in self._observer.peak_nm],
+                "limit_nm": [round(float(r), 1) for r in self._observer.limit_nm]}),
             "tick_cpu_us": {"p50": u50, "p99": u99, "max": round(cpu_max, 1)},
             "intake_us": {"p50": i50, "p99": i99, "max": round(intake_max, 1)},
             "steady_ticks": {"total": self.fast_ticks,

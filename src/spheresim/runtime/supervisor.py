@@ -157,6 +157,10 @@ class SupervisorConfig:
         ``standstill_timeout_s`` (reported as not confirmed).
     max_tracking_error_rad : float
         Tracking error that latches a fault.
+    model_bandwidth_rad_s, max_model_residual_fraction : float
+        The momentum observer on a real drive's feedback (:mod:`~.momentum_observer`): its
+        bandwidth, and the torque the machine file does not explain, as a fraction of a
+        ring's torque limit, that e-stops the machine.
     rate_limit_rad_s, accel_limit_rad_s2, jerk_limit_rad_s3, angle_min_rad, angle_max_rad,
     voltage_limit_V, current_limit_A, torque_limit_Nm : number, 3 numbers or None
         Overrides of the hard limits (see :meth:`SafetyLimits.from_machine`).
@@ -182,6 +186,8 @@ class SupervisorConfig:
     standstill_rate_rad_s: float = math.radians(0.5)
     standstill_timeout_s: float = 10.0
     max_tracking_error_rad: float = math.radians(15.0)
+    model_bandwidth_rad_s: float = 20.0
+    max_model_residual_fraction: float = 0.25
     rate_limit_rad_s: object = None
     accel_limit_rad_s2: object = None
     jerk_limit_rad_s3: object = None
@@ -210,7 +216,7 @@ class SupervisorConfig:
                                  f"at most {most:g} s ({why})")
         for name in ("home_rate_fraction", "home_accel_fraction", "home_jerk_fraction",
                      "brake_accel_fraction", "soft_start_rate_fraction",
-                     "soft_start_accel_fraction"):
+                     "soft_start_accel_fraction", "max_model_residual_fraction"):
             if getattr(self, name) > 1.0:
                 raise InputError(f"SupervisorConfig.{name} = {getattr(self, name)!r}; expected a "
                                  "fraction in (0, 1]")
