@@ -314,6 +314,16 @@ def test_loop_flies_and_parks_through_the_canopen_drive(servo, channel):
     line = drive_line(rep.details["drive"])  # the run summary's line
     assert line.startswith(f"drive canopen: {rep.details['drive']['syncs']} SYNCs, ")
     assert "rejected none" in line
+    # The machine is its file: the momentum observer's residual stays far below its threshold
+    # (the observer's own discretisation and the drives' current resolution).
+    peak, limit = (np.array(rep.details["model_residual"][k]) for k in ("peak_nm", "limit_nm"))
+    assert (peak < 0.2 * limit).all()
+    np.testing.assert_allclose(limit, 0.25 * np.asarray(servo.ring_torque_limit), rtol=1e-3)
+    from spheresim.runtime.cli_run import model_line
+
+    assert model_line(rep.details["model_residual"]).startswith(
+        f"model: largest torque the machine file does not explain outer {peak[0]:.0f}, middle "
+        f"{peak[1]:.0f}, inner {peak[2]:.0f} N·m (e-stop beyond {limit[0]:.0f}, ")
     assert h["drive_ok"][10:].all()
     np.testing.assert_allclose(dev.rates, 0.0, atol=1e-3)
 

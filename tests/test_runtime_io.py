@@ -499,7 +499,12 @@ def test_run_command_rejects_bad_specs():
                         (["run", "--source", "loop", "--drive-bind", "127.0.0.1"],
                          "--drive-bind"),
                         (["run", "--source", "loop", "--sched", "fifo", "--spin-us", "1000"],
-                         "--sched fifo with --spin-us 1000")):
+                         "--sched fifo with --spin-us 1000"),
+                        (["run", "--source", "loop", "--max-model-residual", "150"],
+                         r"--max-model-residual 150: expected a percentage of the rings' "
+                         r"torque limits in \(0, 100\]"),
+                        (["run", "--source", "loop", "--max-model-residual", "0"],
+                         "--max-model-residual 0")):
         args = p.parse_args(argv)
         with pytest.raises(InputError, match=match):
             args.func(args)

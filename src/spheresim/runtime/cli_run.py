@@ -57,6 +57,9 @@ RUN_REPORT_MEANING: dict[str, str] = {
     "standstill": "after an e-stop: whether the rings were watched to standstill, and when",
     "limits_bound": "how often each hard limit bound the reference or the command (count)",
     "drive": "drive statistics (commands, feedback accepted and rejected by reason)",
+    "model_residual": "a real drive's momentum observer: peak_nm, the largest torque per ring "
+                      "(outer, middle, inner) the machine file does not explain, and limit_nm, "
+                      "beyond which it e-stops (N·m; null with the simulated drive)",
     "command_port": "command-port datagrams received, accepted, rejected by reason, "
                     "kernel_drops (count)",
     "live": "live chain: epochs (resynchronisations), hold_steps (segments held for a late "
