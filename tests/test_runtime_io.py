@@ -196,6 +196,10 @@ def test_udp_drive_flies_and_parks(machine):
     h = loop.history()
     assert (h["mode"] == "soft-start").sum() > 100
     assert rep.details["drive"]["accepted"] > 0.9 * rep.ticks
+    # The peer is the machine file (integrated in its own 0.25 ms steps, DC motors with their
+    # windings): the momentum observer's residual stays far below its e-stop threshold.
+    res = rep.details["model_residual"]
+    assert (np.array(res["peak_nm"]) < 0.2 * np.array(res["limit_nm"])).all(), res
 
 
 @pytest.mark.slow  # real time: on a loaded shared host the loop ran >100 ms late (load ~13)
