@@ -411,6 +411,7 @@ def test_a_jsbsim_flight_through_the_real_script(lua, tmp_path):
     got, src, calls, _ = fly_script(lua, tmp_path, rows, pace=0.5)
     assert src.stats.rejected == {} and len(got) == len(rows)
     assert [s.extras["sequence"] for s in got] == list(range(1, len(rows) + 1))
+    assert src.stats.lost == 0
     t = np.array([s.extras["packet_time_s"] for s in got])
     assert np.allclose(t, tr.t_s[keep], atol=1e-9)
     assert np.allclose([s.R_nb for s in got], tr.R_nb[keep], atol=1e-7)
@@ -555,6 +556,7 @@ def test_the_loop_flies_dcs_and_parks_on_a_rate_mismatch(machine, tmp_path, flip
     events = [json.loads(x) for x in log.with_suffix(".events.jsonl").read_text().splitlines()]
     started = [e for e in events if e.get("reason") == "rate_mismatch_start"]
     assert rep.packets["rejected"].get("stale", 0) == backlog
+    assert rep.packets["lost"] == 0  # every number came (the backlog's are not the stream's)
     if not flip:
         assert "rate_mismatch" not in rep.packets["rejected"] and not started
         assert np.nanmax(roll) > 170  # the roll flown, half way round and more
@@ -618,3 +620,41 @@ def test_the_run_summary_tells_the_operator_of_a_rate_mismatch():
     assert source_note({"rejected": {"stale": 3, "gate:unconfirmed": 2}}) is None
     line = source_note({"rejected": {"rate_mismatch": 233}})
     assert line.startswith("note: 233 packets") and "RESET" in line and "docs/dcs.md" in line
+
+
+# ---------------------------------------------------------------------------------------------
+# datagrams lost on the way
+# ---------------------------------------------------------------------------------------------
+def test_numbers_that_never_came_are_counted_lost():
+    # The script numbers its datagrams 1, 2, 3, ... (its header): a number past the next is a
+    # gap; datagrams that came but were not flown (superseded, duplicates, another sender's)
+    # are not lost; one that comes late fills its gap; a 1 is a new count (a new mission).
+    src, tr = source()
+    sim, other = ("127.0.0.1", 1111), ("127.0.0.1", 2222)
+
+    def send(seqs, now, sender=sim):
+        for s in seqs:
+            tr.inject(datagram(seq=s, t=s / 100.0), sender)
+        src.poll(now)
+
+    send([1, 2, 3], 1.0)
+    assert src.stats.lost == 0
+    send([4, 7], 1.1)           # 5 and 6 never came
+    assert src.stats.lost == 2
+    send(list(range(8, 30)), 1.2)  # a burst: most superseded in the poll, none lost
+    assert src.stats.rejected.get("superseded", 0) > 10 and src.stats.lost == 2
+    send([5], 1.3)               # late: out of order for the source, but it came
+    assert src.stats.lost == 1 and src.stats.rejected.get("out_of_order") == 1
+    send([40], 1.4, sender=other)  # another sender's numbers are not the lock's
+    assert src.stats.lost == 1
+    send([1, 2, 4], 1.5)          # the count starts again: 3 is lost
+    assert src.stats.lost == 2
+    assert src.stats.received == src.stats.accepted + src.stats.rejected_total
+
+
+def test_sources_without_numbers_report_no_count():
+    from spheresim.sources.live import FGNativeSource, XPlaneSource
+
+    assert FGNativeSource(transport=MemoryTransport()).stats.lost is None
+    assert XPlaneSource(transport=MemoryTransport()).stats.lost is None
+    assert source()[0].stats.lost == 0

@@ -44,7 +44,8 @@ RUN_REPORT_MEANING: dict[str, str] = {
     "missed_deadlines": "ticks that started after their deadline (count)",
     "tick_us": "compute time of a tick: p50, p99, max (microseconds)",
     "packets": "source datagrams: received = accepted + sum(rejected by reason); kernel_drops "
-               "the kernel dropped before they were read (count)",
+               "the kernel dropped before they were read; lost: numbered by the sender but "
+               "never arrived (null for a source without numbers) (count)",
     "transitions": "supervisor transitions [t_s, from, to, reason] (loop time, s)",
     "final_state": "supervisor state at the end (parked, or estop)",
     "duration_s": "loop time run, parking included (s)",
@@ -435,6 +436,7 @@ def cmd_run(args) -> int:
               f"{out['tick_us']['max']:.0f} µs (CPU time p99 {out['tick_cpu_us']['p99']:.0f} µs, "
               f"max {out['tick_cpu_us']['max']:.0f} µs); packets {pk['received']} received, "
               f"{pk['accepted']} accepted, rejected {pk['rejected'] or 'none'}"
+              + (f", {pk['lost']} lost on the way" if pk.get("lost") is not None else "")
               + (f"; log {args.log}" if args.log else ""))
         from .log_flight import describe_cue_quality
 

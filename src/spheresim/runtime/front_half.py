@@ -285,18 +285,20 @@ class FrontHalf:
 
     def stats(self) -> dict:
         """The counts for the run report: ``received``, ``accepted``, ``rejected`` (by reason;
-        the gate's prefixed ``gate:``, the chain's ``chain:error``), ``kernel_drops``,
+        the gate's prefixed ``gate:``, the chain's ``chain:error``), ``kernel_drops``, ``lost``,
         ``gate_resyncs``, ``gate_conflicts``, ``epochs``, ``events_not_logged``."""
         src = getattr(self.source, "stats", None)
         rejected: dict[str, int] = {}
         received = self.polled
-        kernel_drops = None
+        kernel_drops = lost = None
         if src is not None:
             try:
                 received = int(src.received)
                 rejected.update({str(k): int(v) for k, v in dict(src.rejected).items()})
                 kd = getattr(src, "kernel_drops", None)
                 kernel_drops = None if kd is None else int(kd)
+                n_lost = getattr(src, "lost", None)
+                lost = None if n_lost is None else int(n_lost)
             except Exception:
                 pass
         for k, v in self.gate.rejected.items():
@@ -304,7 +306,7 @@ class FrontHalf:
         if self.chain_errors:
             rejected["chain:error"] = self.chain_errors
         return {"received": received, "accepted": self.gate.accepted - self.chain_errors,
-                "rejected": rejected, "kernel_drops": kernel_drops,
+                "rejected": rejected, "kernel_drops": kernel_drops, "lost": lost,
                 "gate_resyncs": self.gate.resyncs, "gate_conflicts": self.gate.conflicts,
                 "epochs": self.epoch,
                 "events_not_logged": self.events_not_logged}

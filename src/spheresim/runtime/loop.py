@@ -125,10 +125,11 @@ class RunReport:
     tick_us : dict
         ``{"p50", "p99", "max"}`` of the per-tick compute time, µs.
     packets : dict
-        ``{"received", "accepted", "rejected": {reason: count}, "kernel_drops"}``: source and
-        gate rejections (gate reasons are prefixed ``gate:``), with ``received == accepted +
-        sum(rejected)``; ``kernel_drops`` are datagrams the kernel dropped before the source
-        could read them (None where not counted).
+        ``{"received", "accepted", "rejected": {reason: count}, "kernel_drops", "lost"}``:
+        source and gate rejections (gate reasons are prefixed ``gate:``), with ``received ==
+        accepted + sum(rejected)``; ``kernel_drops`` are datagrams the kernel dropped before
+        the source could read them (None where not counted); ``lost`` the ones the sender
+        numbered that never came (None for a source whose datagrams carry no number).
     transitions : list of [t, from, to, reason]
     final_state : str
     details : dict
@@ -1220,6 +1221,7 @@ class RealTimeLoop:
         received = int(fs.get("received", 0))
         accepted = int(fs.get("accepted", 0))
         kernel_drops = fs.get("kernel_drops")
+        lost = fs.get("lost")
         details = {
             "duration_s": round(t, 6),
             "wall_time_s": round(run_wall_s, 3),
@@ -1270,7 +1272,7 @@ class RealTimeLoop:
             ticks=ticks, missed_deadlines=int(clock.missed),
             tick_us={"p50": p50, "p99": p99, "max": round(tick_max, 1)},
             packets={"received": received, "accepted": accepted,
-                     "rejected": rejected, "kernel_drops": kernel_drops},
+                     "rejected": rejected, "kernel_drops": kernel_drops, "lost": lost},
             transitions=[list(x) for x in sup.transitions], final_state=sup.state,
             details=details)
         self._event(t, "run_end", report=self.report.to_json())

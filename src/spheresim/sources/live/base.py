@@ -24,6 +24,9 @@ Contract of :meth:`LiveSource.poll`
 - Invariant: ``stats.received == stats.accepted + stats.rejected_total``. Datagrams the kernel
   dropped because the socket's buffer was full never reach ``received``; they are counted in
   ``stats.kernel_drops`` (Linux ``SO_RXQ_OVFL``; None where the system cannot count them).
+  Datagrams lost on the way (a network between the simulator and the machine) never arrive at
+  all: a source whose datagrams are numbered counts the gaps in the locked sender's numbers in
+  ``stats.lost`` (None for the others; :meth:`LiveSource._sequence_number`).
 
 A rejected packet never changes the source's state (its last time stamp, its duplicate check),
 so a burst of bad packets cannot make later good packets look out of order. (One exception: an
@@ -218,6 +221,9 @@ DEFAULT_MAX_RATE_HZ = 200.0
 DEFAULT_RELOCK_AFTER_S = math.inf
 #: Default length of the event log (oldest entries drop out).
 DEFAULT_EVENT_LOG_SIZE = 256
+#: A sequence number at most this far behind the last is a late datagram (it fills a gap);
+#: further behind, the sender has started counting anew.
+_REORDER_WINDOW = 64
 #: Largest UDP payload (IPv4), bytes; the receive buffer holds any datagram whole.
 _MAX_UDP_PAYLOAD = 65507
 
@@ -286,6 +292,10 @@ class PacketStats:
         The sender the source is locked onto.
     relocks : int
         Times the lock moved to a new sender (after a silence or a reset).
+    lost : int or None
+        Datagrams the locked sender numbered that never arrived (gaps in its sequence numbers,
+        less those that came late), not in ``received``; None for a source whose datagrams
+        carry no number.
     """
 
     received: int = 0
@@ -298,6 +308,7 @@ class PacketStats:
     kernel_drops: int | None = None
     locked_sender: Address | None = None
     relocks: int = 0
+    lost: int | None = None
 
     @property
     def rejected_total(self) -> int:
@@ -780,7 +791,8 @@ class LiveSource:
         self._locked: Address | None = None
         self._locked_last_s: float | None = None
         self.parsed = 0  # datagrams parsed, in all (tests bound the work per poll with it)
-        self._stats = PacketStats()
+        self._stats = PacketStats(lost=0 if self.NUMBERED else None)
+        self._seq_last: int | None = None  # the locked sender's last number (stats.lost)
         self._events: collections.deque[tuple[float, str, str]] = collections.deque(
             maxlen=int(event_log_size)
         )
@@ -845,6 +857,7 @@ class LiveSource:
         self._locked = None
         self._locked_last_s = None
         self._stats.locked_sender = None
+        self._seq_last = None  # (a new sender counts from its own first number)
         if self.rate_check is not None:
             self.rate_check.reset()
 
@@ -1034,7 +1047,27 @@ class LiveSource:
         if samples:
             st.accepted += len(samples)
             st.last_accepted_s = t
+        if st.lost is not None and self._locked is not None:
+            for data, sender in candidates:  # every one of the locked sender's that came
+                if sender == self._locked:
+                    self._count_sequence(data)
         return samples
+
+    def _count_sequence(self, data: bytes) -> None:
+        """The gaps in the locked sender's sequence numbers into ``stats.lost``: a number
+        past the next is that many lost; one that fills a recent gap came late; one far
+        behind, or a 1, is a new count (the simulator restarted it)."""
+        seq = self._sequence_number(data)
+        if seq is None:
+            return
+        st, last = self._stats, self._seq_last
+        if last is None or seq == 1 or seq < last - _REORDER_WINDOW:
+            self._seq_last = seq
+        elif seq > last:
+            st.lost = (st.lost or 0) + seq - last - 1
+            self._seq_last = seq
+        elif seq < last and st.lost:
+            st.lost -= 1  # it was counted lost when the gap appeared
 
     def _flood(self, t: float) -> bool:
         """One more packet past the cheap checks at loop time ``t``: whether the sender is
@@ -1081,6 +1114,16 @@ class LiveSource:
 
     def _prefilter(self, data: bytes) -> None:
         """Cheap checks before parsing (size, header); raise :class:`PacketRejected`."""
+
+    #: Whether the datagrams carry the sender's sequence number (:meth:`_sequence_number`):
+    #: then ``stats.lost`` counts the ones that never came.
+    NUMBERED = False
+
+    def _sequence_number(self, data: bytes) -> int | None:
+        """The sender's number of a datagram that passed the cheap checks, read without
+        parsing it (None: it has none); a source with :attr:`NUMBERED` datagrams overrides
+        it."""
+        return None
 
     def _decode(self, data: bytes, now_s: float) -> FlightSample:  # pragma: no cover
         raise NotImplementedError

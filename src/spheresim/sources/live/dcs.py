@@ -146,6 +146,12 @@ class DCSSource(LiveSource):
             **limits,
         )
 
+    NUMBERED = True
+
+    def _sequence_number(self, data: bytes) -> int | None:
+        parts = bytes(data[:64]).split(b" ", 3)
+        return int(parts[2]) if len(parts) > 3 and parts[2].isdigit() else None
+
     def _prefilter(self, data: bytes) -> None:
         n = len(data)
         if n > MAX_DATAGRAM_BYTES:
