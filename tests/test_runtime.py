@@ -427,6 +427,31 @@ def test_a_ring_that_jams_e_stops_the_machine_at_once(machine):
     assert peak[2] > limit[2] and (peak[:2] < 0.2 * limit[:2]).all()  # the inner ring's only
 
 
+@pytest.mark.parametrize("other", ["inertia x1.3", "inertia x0.7", "payload 5 cm off centre"])
+def test_a_machine_somewhat_off_its_file_flies_without_a_model_e_stop(roll_trace, other):
+    # The momentum observer must not stop a machine whose file is merely approximate: a pilot
+    # and cockpit 30 % heavier or lighter in every inertia than the file says, or seated 5 cm
+    # off centre (a gravity torque the file does not know), flying the F-16's aileron roll on
+    # the as-built servo machine. Measured: at most 5.8 % of a ring's torque limit, under a
+    # quarter of the default threshold (25 %).
+    nominal = load_machine("as-built-bldc")
+    p = nominal.payload
+    true = {"inertia x1.3": nominal.with_inertia_scale(1.3),
+            "inertia x0.7": nominal.with_inertia_scale(0.7),
+            "payload 5 cm off centre": dataclasses.replace(
+                nominal, payload=dataclasses.replace(p, offset=(0.0, 0.05, 0.0)))}[other]
+
+    class TheRealMachine(SimDrive):  # (not the simulated drive itself: the loop observes it)
+        pass
+
+    loop = make_loop(PacedTraceSource(roll_trace), nominal, drive=TheRealMachine(true),
+                     rate_hz=500.0, controller="computed-torque")
+    rep = loop.run(8.0)
+    assert rep.final_state == "parked", rep.details["estop_reason"]
+    peak, limit = (np.array(rep.details["model_residual"][k]) for k in ("peak_nm", "limit_nm"))
+    assert (peak < limit / 3).all(), peak / limit
+
+
 def test_a_ring_that_cannot_move_latches_a_tracking_fault(machine):
     # Behind the observer (at its loosest, a jam's residual stays within the torque limit)
     # the tracking error still catches a ring that does not follow.
