@@ -97,7 +97,7 @@ def test_jsbsim_aileron_roll_on_the_fake_clock(machine, roll_trace):
         ["idle", "homing"], ["homing", "ready"], ["ready", "engaged"], ["engaged", "parking"],
         ["parking", "parked"]]
     assert out["packets"] == {"received": 801, "accepted": 801, "rejected": {},
-                              "kernel_drops": None}  # a paced trace has no socket
+                              "kernel_drops": None, "lost": None}  # (no socket)
     assert out["ticks"] == len(h["t_s"]) and out["missed_deadlines"] == 0
     assert set(out["tick_us"]) == {"p50", "p99", "max"}
     live = h["mode"] == "live"
