@@ -412,11 +412,15 @@ class Stuck(SimDrive):
             self.x[2], self.x[5] = self.jam, 0.0
 
 
-def test_a_ring_that_jams_e_stops_the_machine_at_once(machine):
+def test_a_ring_that_jams_e_stops_the_machine_at_once(machine, tmp_path):
     # The momentum observer: the ring stopped by something the model does not know is a
     # torque it does not explain, at the first feedback after the jam.
+    from spheresim.report.replay import replay
+    from spheresim.runtime.log import read_log
+
+    log = tmp_path / "jam.csv"
     loop = make_loop(PacedTraceSource(synthetic_trace(4.0, roll_rate=0.8)), machine,
-                     drive=Stuck(machine))
+                     drive=Stuck(machine), log_path=log)
     rep = loop.run(4.0)
     assert rep.final_state == "estop"
     assert "the inner ring does not move as the machine file says" in rep.details[
@@ -425,6 +429,17 @@ def test_a_ring_that_jams_e_stops_the_machine_at_once(machine):
     assert 1.5 < t_estop <= 1.503
     peak, limit = (np.array(rep.details["model_residual"][k]) for k in ("peak_nm", "limit_nm"))
     assert peak[2] > limit[2] and (peak[:2] < 0.2 * limit[:2]).all()  # the inner ring's only
+    # The tick log carries the residual per tick (the report's peak is its largest), and the
+    # replay plots it against the threshold of the run_start event.
+    data = read_log(log)
+    for j, ring in enumerate(("outer", "middle", "inner")):
+        assert np.nanmax(np.abs(data[f"residual_{ring}_Nm"])) == pytest.approx(peak[j],
+                                                                              abs=0.1)
+    start = next(e for e in data.events if e["kind"] == "run_start")
+    np.testing.assert_allclose(start["model_residual_limit_nm"], limit, atol=0.1)
+    summary = replay(data, tmp_path / "plots")
+    assert summary["files"]["model"] == "model.png"
+    assert (tmp_path / "plots" / "model.png").stat().st_size > 10_000
 
 
 @pytest.mark.parametrize("other", ["inertia x1.3", "inertia x0.7", "payload 5 cm off centre"])

@@ -424,6 +424,8 @@ def test_run_and_replay_commands(tmp_path, capsys):
               "felt_force.png"):
         assert (tmp_path / "plots" / f).stat().st_size > 1000, f
     assert summary["final_state"] == "parked"
+    # the simulated drive's machine is its file: no observer, no residual to plot
+    assert "model" not in summary["files"] and out["model_residual"] is None
     # the cue-quality metric of the run, the source (attitude only) giving no specific force
     cq = out["cue_quality"]
     assert cq["angular_velocity_error_deg_s"] is not None and cq["sf_direction_error_deg"] is None

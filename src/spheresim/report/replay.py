@@ -4,8 +4,10 @@ Figures (PNG): ``angles.png`` the joint angles (reference and actual, deg) over 
 attitude (pitch over theta, heading over psi, roll over phi, as the attitude cueing maps them
 for small angles), with the supervisor's states shaded; ``states.png`` the state and the
 reference mode over time, with the transitions; ``drive.png`` the currents and the commanded
-voltages against their limits (when the log's events carry them); ``timing.png`` the compute
-time per tick. ``replay.json`` summarises the log.
+voltages against their limits (when the log's events carry them); ``model.png`` (a run with a
+real drive) the torque on each ring the machine file does not explain, against the e-stop
+threshold of the momentum observer; ``timing.png`` the compute time per tick. ``replay.json``
+summarises the log.
 
 Where the run had a live source, the plots of ``spheresim fly`` (``aircraft_vs_cockpit.png``,
 ``tracking.png``, ``effort.png``, and what the pilot perceives: ``perception.png``,
@@ -168,6 +170,10 @@ def replay(log: str | Path | LogData, out_dir: str | Path, *,
     plt.close(fig)
     files["drive"] = "drive.png"
 
+    if any(np.isfinite(log[f"residual_{a}_Nm"]).any() for a in ("outer", "middle", "inner")):
+        _model_plot(plt, log, t, shade, out / "model.png")
+        files["model"] = "model.png"
+
     fig, ax = plt.subplots(figsize=(11, 3))
     ax.plot(t, log["tick_us"], lw=0.5)
     ax.set_ylabel("tick compute (µs)")
@@ -209,6 +215,33 @@ def replay(log: str | Path | LogData, out_dir: str | Path, *,
     (out / "replay.json").write_text(json.dumps(summary, indent=2, default=str))
     files["summary"] = "replay.json"
     return summary
+
+
+def _model_plot(plt, log, t, shade, path: Path) -> None:
+    """The torque the machine file does not explain, per ring, against the e-stop threshold
+    (the momentum observer's, from the ``run_start`` event), with the e-stop marked."""
+    start = next((e for e in log.events if e.get("kind") == "run_start"), {})
+    limit = start.get("model_residual_limit_nm") or [None] * 3
+    estop = next((tr_t for tr_t, _frm, to, _reason in log.transitions() if to == "estop"), None)
+    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(11, 7))
+    for ax, ring, lim in zip(axes, ("outer", "middle", "inner"), limit, strict=True):
+        shade(ax)
+        ax.plot(t, log[f"residual_{ring}_Nm"], lw=0.9, label=f"{ring} ring")
+        if lim is not None:
+            for sign in (-1, 1):
+                ax.axhline(sign * lim, color="r", lw=0.7, ls=":",
+                           label="e-stop threshold" if sign > 0 else None)
+        if estop is not None:
+            ax.axvline(estop, color="k", lw=0.8, ls="--", label="e-stop")
+        ax.set_ylabel("N·m")
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("t (s)")
+    axes[0].set_title("torque the machine file does not explain (momentum observer; shading: "
+                      "supervisor state)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _fly_plots(log, out: Path) -> tuple[dict, str]:

@@ -20,7 +20,10 @@ Files
 ``PATH`` (CSV, header line, then a row per tick): :data:`COLUMNS`. Angles in rad, rates in
 rad/s, accelerations in rad/s², currents in A, voltages in V (the command after the limits;
 for a servo axis its current demand, A, in the same columns),
-``tick_us`` the tick's compute time up to its command to the drive. The source columns
+``tick_us`` the tick's compute time up to its command to the drive, ``residual_*_Nm`` the
+torque on each ring its machine file does not explain, as of the tick's feedback (a real
+drive's momentum observer, :mod:`~.momentum_observer`; NaN with the simulated drive). The
+source columns
 (:data:`SOURCE_COLUMNS`) are those of
 the sample the tick plays, the last accepted one (NaN before the first): its time, attitude in
 degrees, body rates (rad/s, body axes) and body-axis specific force (m/s², NaN when the source
@@ -78,6 +81,7 @@ COLUMNS: tuple[str, ...] = (
     "i_outer_A", "i_middle_A", "i_inner_A",
     "v_outer_V", "v_middle_V", "v_inner_V",
     "tick_us", "drive_ok", "fault_latched",
+    "residual_outer_Nm", "residual_middle_Nm", "residual_inner_Nm",
 )
 _NO_SOURCE = (math.nan,) * len(SOURCE_COLUMNS)
 #: The string columns and the names their codes index.

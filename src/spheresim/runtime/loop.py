@@ -82,7 +82,7 @@ from .commands import CommandPort, KeyboardCommands, check_token, new_token
 from .drives import Drive, DriveFeedback, SimDrive
 from .front_half import FrontHalf
 from .live_chain import LiveChain
-from .log import COLUMNS, ROW_GROUPS, ROW_WIDTH, RunLog, decode_rows
+from .log import COLUMN_INDEX, COLUMNS, ROW_GROUPS, ROW_WIDTH, RunLog, decode_rows
 from .momentum_observer import MomentumObserver
 from .paths import HomePath, SoftStart
 from .rtenv import RealTimeEnvironment, sleeping_pacing
@@ -107,6 +107,11 @@ _REWARM_STEPS = 12
 _PUMP_EVERY = 10  # ticks between two reads of the front-end worker's events (outside tick_us)
 _STATE_CODE = {name: float(k) for k, name in enumerate(STATES)}
 _MODE_CODE = {name: float(k) for k, name in enumerate(MODES)}
+#: The log row's first column of the momentum observer's residual (outer, middle, inner follow).
+_RESIDUAL_COLUMN = COLUMN_INDEX["residual_outer_Nm"]
+if [COLUMN_INDEX[f"residual_{a}_Nm"] for a in ("middle", "inner")] != [
+        _RESIDUAL_COLUMN + 1, _RESIDUAL_COLUMN + 2]:
+    raise RuntimeError("log columns: the residual's three columns do not follow each other")
 #: Runs at least this long measure the floor (an empty paced loop) before and after by default.
 FLOOR_MIN_RUN_S = 10.0
 #: Longest floor measured, s: a floor as long as an hour's run would wait an hour before and
@@ -838,6 +843,9 @@ class RealTimeLoop:
                          0.0 if sup.fault_latched is None else 1.0)
         # Columns beyond write_row's groups (log.COLUMNS may grow) are NaN here; a block that
         # owns one writes self._rowbuf[0, log.COLUMN_INDEX[name]] at this point.
+        if self._observer is not None:
+            k = _RESIDUAL_COLUMN
+            self._rowbuf[0, k:k + 3] = self._observer.residual_nm
         return self._rowbuf[0]
 
     # -- the end of an e-stop --------------------------------------------------------------------
@@ -1121,7 +1129,9 @@ class RealTimeLoop:
                         cueing=self.cueing, source=str(getattr(self.source, "name",
                                                                type(self.source).__name__)),
                         limits=sup.limits.to_json(), watchdog_s=self.config.watchdog_s,
-                        park_after_s=self.config.park_after_s)
+                        park_after_s=self.config.park_after_s,
+                        model_residual_limit_nm=(None if self._observer is None else
+                                                 self._observer.limit_nm.tolist()))
             t = 0.0
             while True:
                 try:
