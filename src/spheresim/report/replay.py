@@ -220,7 +220,7 @@ def replay(log: str | Path | LogData, out_dir: str | Path, *,
 def _model_plot(plt, log, t, shade, path: Path) -> None:
     """The torque the machine file does not explain, per ring, against the e-stop threshold
     (the momentum observer's, from the ``run_start`` event), with the e-stop marked."""
-    start = next((e for e in log.events if e.get("kind") == "run_start"), {})
+    start: dict = next((e for e in log.events if e.get("kind") == "run_start"), {})
     limit = start.get("model_residual_limit_nm") or [None] * 3
     estop = next((tr_t for tr_t, _frm, to, _reason in log.transitions() if to == "estop"), None)
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(11, 7))
