@@ -442,6 +442,38 @@ def test_a_ring_that_jams_e_stops_the_machine_at_once(machine, tmp_path):
     assert (tmp_path / "plots" / "model.png").stat().st_size > 10_000
 
 
+def test_after_a_reset_the_observer_stops_the_machine_again(machine):
+    # A jam e-stops; the operator frees the ring, resets and starts; a second jam must e-stop
+    # again (the observer watches every driven state, not only the first).
+    class TwoJams(SimDrive):  # the inner ring from 1.5 to 3 s, the middle one from 6.4 s
+        def tick(self, t_s):
+            super().tick(t_s)
+            j = 2 if 1.5 < t_s < 3.0 else 1 if t_s > 6.4 else None
+            if j is None:
+                self.jam = None
+                return
+            if getattr(self, "jam", None) is None:
+                self.jam = self.x[j]
+            self.x[j], self.x[3 + j] = self.jam, 0.0
+
+    tr = synthetic_trace(9.0, roll_rate=0.8)
+
+    class Operator(PacedTraceSource):
+        def poll(self, now):
+            if abs(now - 3.5) < 1e-9:
+                loop.command("reset")
+            if abs(now - 3.6) < 1e-9:
+                loop.command("start")
+            return super().poll(now)
+
+    loop = make_loop(Operator(tr), machine, drive=TwoJams(machine))
+    rep = loop.run(9.0)
+    estops = [x for x in rep.transitions if x[2] == "estop"]
+    assert [round(x[0], 3) for x in estops] == [1.501, 6.401], rep.transitions
+    assert "inner ring does not move as the machine file says" in estops[0][3]
+    assert "middle ring does not move as the machine file says" in estops[1][3]
+
+
 @pytest.mark.parametrize("other", ["inertia x1.3", "inertia x0.7", "payload 5 cm off centre"])
 def test_a_machine_somewhat_off_its_file_flies_without_a_model_e_stop(roll_trace, other):
     # The momentum observer must not stop a machine whose file is merely approximate: a pilot

@@ -410,7 +410,6 @@ class RealTimeLoop:
             self.machine, bandwidth_rad_s=self.config.model_bandwidth_rad_s,
             max_residual_fraction=self.config.max_model_residual_fraction,
             max_gap_s=10 * self.h))
-        self._model_tripped = False
         #: Ticks the steady tick flew (the others ran the Python step).
         self.fast_ticks = 0
         self._fast_modes = np.zeros(len(MODES), dtype=np.int64)
@@ -560,8 +559,8 @@ class RealTimeLoop:
             return
         ring = obs.update(t, fb.angles, fb.rates, fb.currents)
         sup = self.supervisor
-        if ring and not self._model_tripped and sup.state not in ("idle", "estop"):
-            self._model_tripped = True
+        # (once per e-stop: after the operator's RESET and START it watches again)
+        if ring and sup.state != "idle" and not sup.estop_requested:
             self._event(t, "model_mismatch", ring=AXES[ring - 1],
                         residual_nm=[round(float(r), 1) for r in obs.residual_nm])
             sup.estop(obs.reason(ring))
