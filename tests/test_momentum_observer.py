@@ -100,6 +100,23 @@ def test_the_residual_of_the_truth_shrinks_with_the_period(machine, monkeypatch)
     assert worst[2.5e-4] < worst[2e-3] / 4
 
 
+def test_the_residual_is_stable_at_the_lowest_loop_rate_and_the_highest_bandwidth():
+    # 10 Hz (the loop's lowest rate) with the observer at 50 rad/s: K dt = 5, where a plain
+    # Euler step of the residual's lag diverges (|1 - K dt| > 1); the exact step does not.
+    machine = load_machine("as-built-bldc")
+    plant = FastPlant.from_machine(machine)
+    h = 0.1
+    obs = MomentumObserver(machine, bandwidth_rad_s=50.0, max_gap_s=10 * h)
+    x = np.r_[0.3, -0.4, 1.0, 0.5, -0.3, 1.0, 0.0, 0.0, 0.0]
+    worst = 0.0
+    for k in range(50):
+        t = k * h
+        obs.update(t, x[0:3], x[3:6], x[6:9])
+        worst = max(worst, float((np.abs(obs.residual_nm) / machine.ring_torque_limit).max()))
+        x = plant.step(x, commands(machine, t, 0.1, np.zeros(3)), h / 40, 40)
+    assert worst < 0.05
+
+
 def test_a_gap_or_a_bad_sample_starts_anew_and_never_trips():
     machine = load_machine("as-built-bldc")
     obs = MomentumObserver(machine, max_gap_s=0.01)
@@ -124,3 +141,5 @@ def test_the_threshold_is_a_fraction_of_the_torque_limits():
     with pytest.raises(InputError, match="max_model_residual_fraction = 1.5; expected a "
                                          r"fraction in \(0, 1\]"):
         SupervisorConfig(max_model_residual_fraction=1.5)
+    with pytest.raises(InputError, match="model_bandwidth_rad_s = 500.0; expected at most 100"):
+        SupervisorConfig(model_bandwidth_rad_s=500.0)

@@ -14,7 +14,8 @@ observer keeps an estimate ``p^`` of it and the residual
 which answers any torque the model does not know with a first-order lag: ``r' = K (tau_ext -
 r)`` (N·m at the ring, bandwidth ``K`` rad/s). No acceleration is differentiated. Discretised
 per feedback sample: the torque terms by the trapezoid rule, ``M' q'`` as the change of ``M``
-times the mean rate.
+times the mean rate, and the lag exactly for a torque constant over the sample (so the
+residual is stable at any loop rate and after any gap).
 
 What makes the residual large, and why it stops the machine (docs/safety.md M21):
 
@@ -90,12 +91,21 @@ def observer_step(p: np.ndarray, s: np.ndarray, q: np.ndarray, qd: np.ndarray, i
         w0 = 0.5 * (qd[0] + s[_QD])
         w1 = 0.5 * (qd[1] + s[_QD + 1])
         w2 = 0.5 * (qd[2] + s[_QD + 2])
-        s[_P] += dt * (0.5 * (f0 + s[_F]) + s[_R]) + d00 * w0 + d01 * w1 + d02 * w2
-        s[_P + 1] += dt * (0.5 * (f1 + s[_F + 1]) + s[_R + 1]) + d01 * w0 + d11 * w1 + d12 * w2
-        s[_P + 2] += dt * (0.5 * (f2 + s[_F + 2]) + s[_R + 2]) + d02 * w0 + d12 * w1 + d22 * w2
-        s[_R] = gain * (p0 - s[_P])
-        s[_R + 1] = gain * (p1 - s[_P + 1])
-        s[_R + 2] = gain * (p2 - s[_P + 2])
+        # The momentum the model explains over the sample, and what it leaves (e_pred): with
+        # e = p - p^ from the last sample, e_pred - e = dt tau_ext. The residual's lag
+        # r' = K (tau_ext - r) is then stepped exactly for a torque constant over the sample
+        # (stable for any K dt, so for any loop rate and gap).
+        a = math.exp(-gain * dt)
+        b = (1.0 - a) / (gain * dt)
+        for j, pj, dmw in ((0, p0, d00 * w0 + d01 * w1 + d02 * w2),
+                           (1, p1, d01 * w0 + d11 * w1 + d12 * w2),
+                           (2, p2, d02 * w0 + d12 * w1 + d22 * w2)):
+            f = (f0, f1, f2)[j]
+            e_pred = pj - (s[_P + j] + dt * 0.5 * (f + s[_F + j]) + dmw)
+            e_last = s[_R + j] / gain
+            e = a * e_last + b * (e_pred - e_last)
+            s[_P + j] = pj - e
+            s[_R + j] = gain * e
     s[_M], s[_M + 1], s[_M + 2], s[_M + 3], s[_M + 4], s[_M + 5] = m00, m01, m02, m11, m12, m22
     s[_QD], s[_QD + 1], s[_QD + 2] = qd[0], qd[1], qd[2]
     s[_F], s[_F + 1], s[_F + 2] = f0, f1, f2
@@ -159,10 +169,6 @@ class MomentumObserver:
     def residual_nm(self) -> np.ndarray:
         """The present residual torque per ring (N·m; a view)."""
         return self.state[_R:_R + 3]
-
-    def reset(self) -> None:
-        """Start anew at the next sample."""
-        self.state[_SET] = 0.0
 
     def update(self, t: float, angles, rates, currents) -> int:
         """Take one fresh feedback sample at ``t`` (s). Returns the first ring (1 outer .. 3
