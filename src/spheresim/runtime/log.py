@@ -21,7 +21,7 @@ Files
 rad/s, accelerations in rad/s², currents in A, voltages in V (the command after the limits;
 for a servo axis its current demand, A, in the same columns),
 ``tick_us`` the tick's compute time up to its command to the drive, ``residual_*_Nm`` the
-torque on each ring its machine file does not explain, as of the tick's feedback (a real
+torque on each ring its machine file does not explain, as of the last fresh feedback (a real
 drive's momentum observer, :mod:`~.momentum_observer`; NaN with the simulated drive). The
 source columns
 (:data:`SOURCE_COLUMNS`) are those of

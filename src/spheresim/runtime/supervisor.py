@@ -215,8 +215,8 @@ class SupervisorConfig:
                 raise InputError(f"SupervisorConfig.{name} = {getattr(self, name)!r}; expected "
                                  f"at most {most:g} s ({why})")
         if self.model_bandwidth_rad_s > 100.0:
-            # (the discrete observer needs K dt well below 2; 100 rad/s keeps it under 1 down
-            # to a 100 Hz loop, and a faster residual only follows the feedback's noise)
+            # (a faster residual would mostly follow the feedback's noise; 100 rad/s is a
+            # 10 ms lag already)
             raise InputError(f"SupervisorConfig.model_bandwidth_rad_s = "
                              f"{self.model_bandwidth_rad_s!r}; expected at most 100 rad/s")
         for name in ("home_rate_fraction", "home_accel_fraction", "home_jerk_fraction",
