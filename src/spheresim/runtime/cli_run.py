@@ -236,7 +236,8 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--max-model-residual", type=float, default=25.0, metavar="PERCENT",
                    help="a real drive's machine moving with more torque than its machine file "
                         "explains -> e-stop: the threshold, %% of each ring's torque limit "
-                        "(default 25; a reversed or mis-scaled feedback, a collision, a jam)")
+                        "(default 25; reversed feedback, a velocity in another unit, a collision, "
+                        "a jam)")
     p.add_argument("--command-token",
                    help="the operator's token for RESET/START on the command port (4-32 "
                         "printable characters; default: a random one, printed at start)")

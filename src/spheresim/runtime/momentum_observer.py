@@ -20,7 +20,8 @@ residual is stable at any loop rate and after any gap).
 What makes the residual large, and why it stops the machine (docs/safety.md M21):
 
 - feedback that does not fit the torque: a drive reporting its position and velocity reversed
-  (the controller's feedback then pushes the rings away) or in another unit;
+  (the controller's feedback then pushes the rings away), or its velocity alone in another
+  unit (a position and velocity scaled alike mostly fit, and are not caught: docs/safety.md);
 - a collision or a jam: something caught in a ring, a ring against an obstacle;
 - a machine that is not its file: a broken coupling, a payload far from the file's.
 
