@@ -60,10 +60,10 @@ def test_bus_load_is_the_worst_case_can_frame_length():
     # Worst-case CAN 2.0A frame with s data bytes, stuff bits and interframe space included:
     # 55 + 10 s bits (Davis, Burns, Bril & Lukkien 2007, "Controller Area Network (CAN)
     # schedulability analysis refuted, revisited and revised", eq. (1) with g = 34).
-    frame = {s: 55 + 10 * s for s in (0, 4, 6, 8)}
-    per_tick = 3 * (frame[4] + frame[8] + frame[6]) + frame[0]
-    assert per_tick == 1090 == cia402.bus_bits_per_cycle()
-    assert cia402.max_rate_hz(1_000_000) == pytest.approx(0.8e6 / 1090)
+    frame = {s: 55 + 10 * s for s in (0, 4, 8)}
+    per_tick = 3 * (frame[4] + frame[8] + frame[8]) + frame[0]  # RPDO1, TPDO1, TPDO2; SYNC
+    assert per_tick == 1150 == cia402.bus_bits_per_cycle()
+    assert cia402.max_rate_hz(1_000_000) == pytest.approx(0.8e6 / 1150)
     assert 500 < cia402.max_rate_hz(1_000_000) < 1000  # 1 kHz does not fit on one 1 Mbit/s bus
 
 
@@ -96,7 +96,7 @@ def test_spec_parses_and_bad_specs_name_the_part():
 def test_drive_refuses_what_it_cannot_drive_before_touching_the_bus(servo, channel):
     with pytest.raises(InputError, match="expected 'bldc-servo' on every axis"):
         CanopenDrive(load_machine("as-built"), interface="virtual", channel=channel)
-    with pytest.raises(InputError, match=r"--rate-hz 1000: .* at most 734 Hz"):
+    with pytest.raises(InputError, match=r"--rate-hz 1000: .* at most 695 Hz"):
         CanopenDrive(servo, interface="virtual", channel=channel, rate_hz=1000.0)
     # Nobody on the bus: a one-line error naming the node and what was expected.
     with pytest.raises(DriveError, match=r"node 1 \(outer ring\): object 0x1000: No SDO "
@@ -376,14 +376,44 @@ def test_a_drive_reporting_velocity_in_another_unit_e_stops_the_machine(servo, c
     np.testing.assert_allclose(dev.rates, 0.0, atol=1e-3)
 
 
-def test_reversed_feedback_the_start_check_missed_is_e_stopped_by_the_observer(
+@pytest.mark.parametrize("scale", [2.0, 0.1, -1.0])
+def test_a_scaling_no_unit_object_shows_makes_the_feedback_untrusted(servo, channel, scale):
+    # A vendor's own scaling of the position and velocity (twice, a tenth, reversed), with the
+    # CiA 402 unit objects at their defaults: the start-up check passes, and the velocity check
+    # cannot see it (the velocity is scaled alike). The position's change against the encoder's
+    # own count (0x6063) does: the feedback is untrusted from the third SYNC of motion on and
+    # the supervisor e-stops; the rings stop near home.
+    def scaled(dev):
+        dev.position_scale = scale
+
+    dev, rep, _ = fly_with_event(servo, channel, setup=scaled)
+    assert rep.final_state == "estop", rep.to_json()
+    assert "feedback missing or invalid" in rep.details["estop_reason"]
+    assert rep.details["drive"]["rejected"].get("position_unit", 0) >= 1
+    engaged = [x[0] for x in rep.transitions if x[2] == "engaged"]
+    t_estop = [x[0] for x in rep.transitions if x[2] == "estop"][0]
+    assert t_estop - (engaged[0] if engaged else 0.0) < 0.1
+    assert np.abs(np.degrees(dev.angles)).max() < 2.0
+    np.testing.assert_allclose(dev.rates, 0.0, atol=1e-3)
+
+
+def test_a_drive_without_the_encoders_own_count_is_refused(servo, channel):
+    with EmulatedServoDrives(servo, channel=channel, lockstep_dt_s=2e-3, absent=(0x6063,)):
+        with pytest.raises(DriveError, match=r"node 1 \(outer ring\): has no position actual "
+                                             r"internal value 0x6063"):
+            CanopenDrive(servo, interface="virtual", channel=channel, rate_hz=500.0)
+
+
+def test_reversed_feedback_the_drives_checks_missed_is_e_stopped_by_the_observer(
         servo, channel, monkeypatch):
-    # A drive reversing its position and velocity by a setting the start-up check does not
-    # know (here: the check bypassed). The controller's feedback then pushes the rings away
-    # from their references; measured without the observer, a tracking fault came at 0.21 s,
-    # the e-stop at 0.46 s, with the rings at rest up to 70 deg from home (docs/safety.md
-    # C10). The observer sees the torque that moves the rings the wrong way.
+    # A drive reversing its position and velocity, with the drive's own checks bypassed (the
+    # start-up unit check and the per-SYNC count check: a drive whose count is reversed too).
+    # The controller's feedback then pushes the rings away from their references; measured
+    # without the observer, a tracking fault came at 0.21 s, the e-stop at 0.46 s, with the
+    # rings at rest up to 70 deg from home (docs/safety.md C10). The observer sees the torque
+    # that moves the rings the wrong way.
     monkeypatch.setattr(cia402, "unit_problems", lambda read: [])
+    monkeypatch.setattr(CanopenDrive, "_check_position_unit", lambda self, n, sync, v: None)
     dev, rep, _ = fly_with_event(servo, channel, objects={(0x607E, 0): 0xC0})
     assert rep.final_state == "estop", rep.to_json()
     assert "does not move as the machine file says" in rep.details["estop_reason"]

@@ -28,7 +28,8 @@ objects):
 - units: CiA 402's present unit objects (polarity 0x607E, SI units 0x60A8 / 0x60A9, at
   increments and increments per second); the older factor group (0x6093, 0x6094) is absent
   unless ``objects`` sets it. The polarity is honoured (a set bit 7 or 6 negates the reported
-  position or velocity); the other unit objects are only reported.
+  position or velocity); the other unit objects are only reported. The position actual
+  internal value 0x6063 is the encoder's count, with an offset (it is not zeroed by homing).
 
 Test hooks: :meth:`fault` (a drive fault, with an EMCY), :meth:`silence` / :meth:`resume`
 (stop or resume sending the transmit PDOs, keep simulating), :meth:`quick_stop_input` (the
@@ -147,12 +148,14 @@ class EmulatedServoDrives:
         ``{(index, subindex): value}`` the drives hold at start instead of their defaults (sub
         0 for a variable), e.g. ``{(0x607E, 0): 0xC0}`` for a reversed drive; an object of the
         older factor group (0x6093, 0x6094) named here is present.
+    absent : iterable of int, optional
+        Objects the drives do not have (e.g. ``(0x6063,)``).
     """
 
     def __init__(self, machine: Machine, *, interface: str = "virtual",
                  channel: str = "spheresim", node_ids=(1, 2, 3), q0=None,
                  lockstep_dt_s: float | None = None, max_step_s: float = 2.5e-4,
-                 objects: dict | None = None) -> None:
+                 objects: dict | None = None, absent=()) -> None:
         import canopen
 
         cia402.require_servo_axes(machine, "emulated CiA 402 drives")
@@ -176,6 +179,11 @@ class EmulatedServoDrives:
         #: The velocity actual's unit over increments per second (a test hook: a drive left
         #: reporting rpm has 60 / ENCODER_INCREMENTS).
         self.velocity_scale = 1.0
+        #: The position actual's and the velocity actual's units over increments (a test
+        #: hook: a vendor's own scaling, which no unit object shows; 0x6063 stays increments).
+        self.position_scale = 1.0
+        # The encoder's own count (0x6063) is not zeroed by homing as 0x6064 is: an offset.
+        self._internal_offset = np.array([123_456, -98_765, 4_321])
         self.syncs = 0
         self.deadline_trips = 0
         self.rpdos = 0
@@ -195,6 +203,8 @@ class EmulatedServoDrives:
             for index in (0x6093, 0x6094):
                 if not any(key[0] == index for key in objects):
                     del od[index]
+            for index in absent:
+                del od[index]
             node = canopen.LocalNode(nid, od)
             self.network.add_node(node)
             node.add_read_callback(self._reader(j))
@@ -280,10 +290,13 @@ class EmulatedServoDrives:
             return a.mode
         if index == 0x6064:
             sign = -1 if self._polarity & cia402.POLARITY_POSITION else 1
-            return _wrap32(round(sign * x[j] * self._inc_per_rad[j]))
+            return _wrap32(round(sign * x[j] * self._inc_per_rad[j] * self.position_scale))
+        if index == 0x6063:
+            return _wrap32(round(x[j] * self._inc_per_rad[j]) + int(self._internal_offset[j]))
         if index == 0x606C:
             sign = -1 if self._polarity & cia402.POLARITY_VELOCITY else 1
-            return _int(sign * x[3 + j] * self._inc_per_rad[j] * self.velocity_scale, 32)
+            return _int(sign * x[3 + j] * self._inc_per_rad[j] * self.velocity_scale
+                        * self.position_scale, 32)
         if index == 0x6078:
             return _int(1000.0 * x[6 + j] / self._rated_a[j], 16)
         if index == 0x6077:

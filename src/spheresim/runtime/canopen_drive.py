@@ -11,7 +11,8 @@ naming the node, the object and the values):
    is what the controller was designed on, and a drive that disagrees with it would be driven
    wrong; its position and velocity must be reported in increments and increments per
    second, not reversed (polarity 0x607E, SI units 0x60A8 / 0x60A9, the older factors 0x6093 /
-   0x6094, each if the drive has it: :func:`~.cia402.unit_problems`);
+   0x6094, each if the drive has it: :func:`~.cia402.unit_problems`), and it must have the
+   position actual internal value 0x6063 (the encoder's own count, checked each SYNC below);
 3. the drive's own torque limit 0x6072 is set to the machine's current limit (a second limit
    behind the host's command limiter); quick stop option code 0x605A = 6 (stop and hold);
    abort connection option code 0x6007 = 3 (a communication error is a quick stop); mode 0x6060
@@ -39,7 +40,11 @@ feedback is not trusted until the bus is clean again (the supervisor e-stops aft
 frames is rejected (``position_jump``), so the unwrapped angle cannot be shifted by a forged
 wrap of the 32-bit counter. A velocity that disagrees with the positions for
 :data:`VELOCITY_MISMATCH_CYCLES` SYNCs (a drive reporting another unit than increments per
-second) makes the feedback untrusted for the rest of the run (``velocity_unit``).
+second) makes the feedback untrusted for the rest of the run (``velocity_unit``), and so does
+a change of the position actual value that differs from the encoder's own count (0x6063, in
+TPDO2) for :data:`POSITION_MISMATCH_CYCLES` SYNCs (``position_unit``: a drive that scales or
+reverses its positions by a setting no unit object shows, usually its velocity alike, which
+the velocity check cannot see).
 
 Status (:data:`~.drives.STATUS_FAULT` etc.) from the statusword: fault or fault reaction ->
 fault; operation enabled -> enabled; quick stop active -> braking; internal limit -> current
@@ -49,7 +54,7 @@ the e-stop-input bit, so the supervisor e-stops the whole machine.
 
 The bus is a closed segment: anything on it can send any COB-ID. Rate: the cyclic frames of
 three axes take :func:`~.cia402.bus_bits_per_cycle` bits per tick (about 1.1 ms at 1 Mbit/s), so
-the loop rate is refused above :func:`~.cia402.max_rate_hz` (80 % bus load; 734 Hz at 1 Mbit/s).
+the loop rate is refused above :func:`~.cia402.max_rate_hz` (80 % bus load; 695 Hz at 1 Mbit/s).
 """
 
 from __future__ import annotations
@@ -93,10 +98,13 @@ _NO_SUCH_OBJECT = (0x06020000, 0x06090011)
 #: Consecutive SYNCs whose reported velocity disagrees with the positions (by more than
 #: 0.1 rad/s + 20 %) that make a ``velocity_unit`` fault.
 VELOCITY_MISMATCH_CYCLES = 25
+#: Consecutive SYNCs whose change of the position actual value differs from the encoder's own
+#: count (0x6063) that make a ``position_unit`` fault.
+POSITION_MISMATCH_CYCLES = 3
 # The PDO layouts this drive maps (cia402's table), little-endian as CANopen's.
 _RPDO1 = struct.Struct("<Hh")   # controlword, target torque
 _TPDO1 = struct.Struct("<Hih")  # statusword, position actual, current actual
-_TPDO2 = struct.Struct("<ih")   # velocity actual, torque actual
+_TPDO2 = struct.Struct("<ii")   # velocity actual, position actual internal value
 
 
 def parse_canopen_spec(spec: str) -> dict:
@@ -158,6 +166,8 @@ class _Node:
         self.emcy_code = 0
         self.previous_position: tuple[int, int] = (-1, 0)  # (SYNC, position) before tpdo1's
         self.velocity_mismatches = 0  # consecutive; at VELOCITY_MISMATCH_CYCLES a fault
+        self.internal: tuple[int, int] | None = None  # (SYNC, 0x6063) of the last TPDO2
+        self.position_mismatches = 0  # consecutive; at POSITION_MISMATCH_CYCLES a fault
 
 
 class CanopenDrive(Drive):
@@ -205,7 +215,7 @@ class CanopenDrive(Drive):
                 f"--rate-hz {rate_hz:g}: the CANopen drive's cyclic frames (three axes, "
                 f"{cia402.bus_bits_per_cycle()} bits a tick) need "
                 f"{100 * rate_hz / limit * 0.8:.0f} % of a {bitrate / 1e6:g} Mbit/s bus; "
-                f"expected at most {limit:.0f} Hz (80 % load), e.g. --rate-hz 500")
+                f"expected at most {math.floor(limit)} Hz (80 % load), e.g. --rate-hz 500")
         ids = cia402.node_ids(node_ids, f"node ids {node_ids!r}")
         if not 1 <= int(command_deadline_ms) <= 65535:
             raise InputError(f"command deadline {command_deadline_ms!r} ms; expected 1..65535")
@@ -328,6 +338,11 @@ class CanopenDrive(Drive):
         problems = cia402.unit_problems(lambda *obj: self._sdo_optional(n, *obj))
         if problems:
             self._refuse(n, "; ".join(problems))
+        if self._sdo_optional(n, 0x6063) is None:
+            self._refuse(n, "has no position actual internal value 0x6063; expected a CiA 402 "
+                            "drive with it (the encoder's own count: the host compares the "
+                            "position's change with it each SYNC, to see a scaling no unit "
+                            "object shows)")
         rated_ma, rated_mnm = self._sdo(n, 0x6075), self._sdo(n, 0x6076)
         kt = self._kt[j]
         if rated_ma == 0 or abs(rated_mnm / rated_ma - kt) > 0.02 * kt:
@@ -389,7 +404,7 @@ class CanopenDrive(Drive):
         node.tpdo.read()
         layout = ((node.rpdo[1], 0x200, (0x6040, 0x6071), deadline_ms),
                   (node.tpdo[1], 0x180, (0x6041, 0x6064, 0x6078), None),
-                  (node.tpdo[2], 0x280, (0x606C, 0x6077), None))
+                  (node.tpdo[2], 0x280, (0x606C, 0x6063), None))
         for pdo_map in list(node.rpdo.values()) + list(node.tpdo.values()):
             if all(pdo_map is not used for used, *_ in layout):
                 pdo_map.enabled = False
@@ -454,10 +469,32 @@ class CanopenDrive(Drive):
             sync = self._frame(n, pdo_map, cia402.TPDO2_BYTES)
             if sync is None:
                 return
-            velocity, torque = _TPDO2.unpack_from(pdo_map.data)
-            n.tpdo2 = (time.perf_counter(), sync, velocity, torque)
+            velocity, internal = _TPDO2.unpack_from(pdo_map.data)
+            n.tpdo2 = (time.perf_counter(), sync, velocity, internal)
             self._check_velocity(n, sync, velocity)
+            self._check_position_unit(n, sync, internal)
             self._answers.notify_all()
+
+    def _check_position_unit(self, n: _Node, sync: int, internal: int) -> None:
+        """The position actual value's change over the last SYNC against the encoder's own
+        count (0x6063, in increments whatever units or polarity the drive reports in): a
+        drive scaling its positions by a setting no unit object shows makes the feedback
+        untrusted for the rest of the run (``position_unit``; the supervisor e-stops) after
+        :data:`POSITION_MISMATCH_CYCLES` consecutive mismatches."""
+        last, n.internal = n.internal, (sync, internal)
+        if n.position_mismatches >= POSITION_MISMATCH_CYCLES:
+            return  # latched: the drive's set-up must change, and the run restart
+        if (last is None or last[0] != sync - 1 or n.tpdo1 is None or n.tpdo1[1] != sync
+                or n.previous_position[0] != sync - 1):
+            return
+        counted = ((internal - last[1] + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
+        reported = n.tpdo1[2] - n.previous_position[1]
+        if abs(reported - counted) > 1:  # (one increment: a user unit's rounding)
+            n.position_mismatches += 1
+            if n.position_mismatches == POSITION_MISMATCH_CYCLES:
+                self._count("position_unit")
+        else:
+            n.position_mismatches = 0
 
     def _check_velocity(self, n: _Node, sync: int, velocity: int) -> None:
         """The reported velocity against the positions of this SYNC and the one before
@@ -549,6 +586,7 @@ class CanopenDrive(Drive):
                          # rates in an unknown unit: the controller would be blind (parking
                          # on them ran 2.5 s before a tracking error stopped it)
                          and all(n.velocity_mismatches < VELOCITY_MISMATCH_CYCLES
+                                 and n.position_mismatches < POSITION_MISMATCH_CYCLES
                                  for n in self.nodes)
                          and all(now - t1[0] <= self.timeout_s and now - t2[0] <= self.timeout_s
                                  for _, t1, t2 in rows))

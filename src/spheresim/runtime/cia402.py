@@ -15,8 +15,8 @@ PDO         COB-ID       mapped objects                                         
 RPDO1       0x200 + id   controlword 0x6040 (u16), target torque 0x6071 (i16)    4
 TPDO1       0x180 + id   statusword 0x6041 (u16), position actual 0x6064 (i32),  8
                          current actual 0x6078 (i16)
-TPDO2       0x280 + id   velocity actual 0x606C (i32), torque actual 0x6077      6
-                         (i16)
+TPDO2       0x280 + id   velocity actual 0x606C (i32), position actual         8
+                         internal value 0x6063 (i32, encoder increments)
 ==========  ===========  ======================================================  =====
 
 All synchronous (transmission type 1): the drive applies RPDO1 at the next SYNC and sends its
@@ -41,7 +41,10 @@ host reads each one the drive has and needs (:func:`unit_problems`):
 - the older factor group's position factor 0x6093 and velocity encoder factor 0x6094 at 1
   (numerator = divisor).
 
-A drive without one of these objects reports in the default units.
+A drive without one of these objects reports in the default units. What no object shows (a
+vendor's own scaling) the host sees at run time: the position actual internal value 0x6063 is
+the encoder's own count, whatever the units, so each SYNC's change of the position actual
+value 0x6064 must equal its change.
 """
 
 from __future__ import annotations
@@ -82,7 +85,7 @@ POLARITY_POSITION, POLARITY_VELOCITY = 0x80, 0x40  # 0x607E bits
 _SI_UNITS = {0x00: "", 0x01: "m", 0x03: "s", 0x10: "rad", 0x41: "degree", 0x46: "h",
              0x47: "min", 0xB4: "revolution", 0xB5: "increments", 0xAC: "step"}
 SYNC_COB_ID = 0x80
-RPDO1_BYTES, TPDO1_BYTES, TPDO2_BYTES = 4, 8, 6
+RPDO1_BYTES, TPDO1_BYTES, TPDO2_BYTES = 4, 8, 8
 
 # The states of the CiA 402 state machine: (mask, value) of the statusword.
 _STATES = (
@@ -239,6 +242,7 @@ def axis_dictionary():
             (0x605A, "Quick stop option code", dt.INTEGER16, "rw", 2),
             (0x6060, "Modes of operation", dt.INTEGER8, "rw", 0),
             (0x6061, "Modes of operation display", dt.INTEGER8, "ro", 0),
+            (0x6063, "Position actual internal value", dt.INTEGER32, "ro", 0),
             (0x6064, "Position actual value", dt.INTEGER32, "ro", 0),
             (0x606C, "Velocity actual value", dt.INTEGER32, "ro", 0),
             (0x6071, "Target torque", dt.INTEGER16, "rw", 0),

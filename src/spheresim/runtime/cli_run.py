@@ -206,7 +206,7 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
                    help="sim (simulated machine), udp://HOST:PORT (motor controllers, protocol "
                         "v1) or canopen://INTERFACE/CHANNEL[?nodes=1,2,3&bitrate=1000000] "
                         "(CiA 402 servo drives, e.g. canopen://socketcan/can0; servo "
-                        "machines, --rate-hz 734 at most at 1 Mbit/s)")
+                        "machines, --rate-hz 695 at most at 1 Mbit/s)")
     p.add_argument("--rate-hz", type=float, default=1000.0, help="loop rate (Hz)")
     p.add_argument("--duration", type=float,
                    help="run length (s); default the recording's length, or until quit")
