@@ -157,7 +157,7 @@ class _Node:
         self.rated_current_a = 1.0
         self.max_permille = 1000
         # the listener's snapshot: (host time, SYNC index, unwrapped position, statusword,
-        # current permille) and (host time, SYNC index, velocity, torque permille)
+        # current permille) and (host time, SYNC index, velocity, encoder count 0x6063)
         self.tpdo1: tuple | None = None
         self.tpdo2: tuple | None = None
         self.raw_position: int | None = None
