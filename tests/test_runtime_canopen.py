@@ -128,8 +128,13 @@ def test_drive_refuses_drives_that_disagree_with_the_machine_file(servo, channel
     # reporting rpm (0x00B44700, the default of drives that offer only rpm)
     ({(0x60A8, 0): 0xFF410000}, r"SI unit position 0x60A8 = 0xFF410000 \(10\^-1 degree\); "
                                 r"expected 0x00B50000 \(increments\)"),
-    ({(0x60A9, 0): 0x00B44700}, r"SI unit velocity 0x60A9 = 0x00B44700 \(revolution/min\); "
-                                r"expected 0x00B50300 \(increments/s\)"),
+    # whole rev/min (the default of drives that offer only rpm) are too coarse to fly on
+    ({(0x60A9, 0): 0x00B44700}, r"SI unit velocity 0x60A9 = 0x00B44700 \(revolution/min\): "
+                                r"one unit is 0.105 rad/s, coarser than 0.002; expected "
+                                r"increments/s \(0x00B50300\) or a finer unit, e\.g\. 10\^-3 "
+                                r"revolution/min \(0xFDB44700\)"),
+    ({(0x60A9, 0): 0x00B50000}, r"SI unit velocity 0x60A9 = 0x00B50000 \(increments\): not "
+                                r"a rotation per second or minute"),
     # the older factor group: user units of 1/10 increment, velocity in another unit
     ({(0x6093, 1): 10, (0x6093, 2): 1}, r"position factor 0x6093 = 10/1; expected 1"),
     ({(0x6094, 1): 60, (0x6094, 2): 131072}, r"velocity encoder factor 0x6094 = 60/131072"),
@@ -166,6 +171,44 @@ def test_drive_accepts_unit_objects_at_their_defaults_or_absent(servo, channel):
     finally:
         drv.close()
         dev.close()
+
+
+@pytest.mark.parametrize("unit, rad_s", [
+    (0xFDB44700, 2 * math.pi / 60e3),   # 10^-3 rev/min (a drive that reports only in rpm)
+    (0xFCB40300, 2 * math.pi / 1e4),    # 10^-4 rev/s
+    (0xFD100300, 1e-3),                 # mrad/s
+])
+def test_a_drive_reporting_velocity_as_rotations_flies_and_parks(servo, channel, unit, rad_s):
+    # CiA 402's units of a rotation per second or minute, a revolution being the ring's (the
+    # shaft after the gear 0x6091): read as the ring's rate, checked against the positions.
+    assert cia402.velocity_unit_rad_s(unit, 1.0) == pytest.approx(rad_s, rel=1e-12)
+    dev, drv = lockstep(servo, channel, objects={(0x60A9, 0): unit})
+    try:
+        rep, h = run_loop(servo, dev, drv)
+    finally:
+        drv.close()
+        dev.close()
+    assert rep.final_state == "parked", rep.to_json()
+    assert rep.details["drive"]["rejected"] == {}
+    live = h["mode"] == "live"
+    # the rates flown are the ring's: the positions' change agrees within a unit's rounding
+    dq = np.gradient(h["phi_rad"][live], h["t_s"][live])
+    assert np.abs(h["phi_dot_rad_s"][live] - dq).max() < 0.02
+    assert np.abs(h["phi_dot_rad_s"][live]).max() > 0.2
+
+
+def test_a_revolution_of_the_motor_read_as_the_rings_e_stops_at_the_first_motion(servo,
+                                                                                 channel):
+    # A drive whose rev/min are the motor's (a gear's worth too fast for the ring): the
+    # velocity against the positions (C7) stops it, and the rings stay near home.
+    def motor_rpm(dev):
+        dev.velocity_scale = servo.gear_ratios[2]  # (the same gear on every axis is not needed)
+
+    dev, rep, _ = fly_with_event(servo, channel, setup=motor_rpm,
+                                 objects={(0x60A9, 0): 0xFDB44700})
+    assert rep.final_state == "estop", rep.to_json()
+    assert np.abs(np.degrees(dev.angles)).max() < 2.0
+    np.testing.assert_allclose(dev.rates, 0.0, atol=1e-3)
 
 
 def test_si_units_are_described_as_cia402_codes_them():
@@ -412,7 +455,7 @@ def test_reversed_feedback_the_drives_checks_missed_is_e_stopped_by_the_observer
     # without the observer, a tracking fault came at 0.21 s, the e-stop at 0.46 s, with the
     # rings at rest up to 70 deg from home (docs/safety.md C10). The observer sees the torque
     # that moves the rings the wrong way.
-    monkeypatch.setattr(cia402, "unit_problems", lambda read: [])
+    monkeypatch.setattr(cia402, "unit_problems", lambda read, inc_per_rad: [])
     monkeypatch.setattr(CanopenDrive, "_check_position_unit", lambda self, n, sync, v: None)
     dev, rep, _ = fly_with_event(servo, channel, objects={(0x607E, 0): 0xC0})
     assert rep.final_state == "estop", rep.to_json()

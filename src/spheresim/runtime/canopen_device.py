@@ -28,7 +28,8 @@ objects):
 - units: CiA 402's present unit objects (polarity 0x607E, SI units 0x60A8 / 0x60A9, at
   increments and increments per second); the older factor group (0x6093, 0x6094) is absent
   unless ``objects`` sets it. The polarity is honoured (a set bit 7 or 6 negates the reported
-  position or velocity); the other unit objects are only reported. The position actual
+  position or velocity), and so is the velocity unit 0x60A9 (a revolution is the ring's);
+  the other unit objects are only reported. The position actual
   internal value 0x6063 is the encoder's count, with an offset (it is not zeroed by homing).
 
 Test hooks: :meth:`fault` (a drive fault, with an EMCY), :meth:`silence` / :meth:`resume`
@@ -198,6 +199,10 @@ class EmulatedServoDrives:
         self.nodes = []
         objects = dict(objects or {})
         self._polarity = int(objects.get((0x607E, 0), 0))
+        # the velocity actual's unit (0x60A9), rad/s of the ring per unit
+        unit = objects.get((0x60A9, 0), cia402.SI_VELOCITY_INCREMENTS_PER_S)
+        self._rad_s_per_unit = np.array([cia402.velocity_unit_rad_s(unit, k) or math.nan
+                                         for k in self._inc_per_rad])
         for j, nid in enumerate(self.node_ids):
             od = cia402.axis_dictionary()
             for index in (0x6093, 0x6094):
@@ -295,7 +300,7 @@ class EmulatedServoDrives:
             return _wrap32(round(x[j] * self._inc_per_rad[j]) + int(self._internal_offset[j]))
         if index == 0x606C:
             sign = -1 if self._polarity & cia402.POLARITY_VELOCITY else 1
-            return _int(sign * x[3 + j] * self._inc_per_rad[j] * self.velocity_scale
+            return _int(sign * x[3 + j] / self._rad_s_per_unit[j] * self.velocity_scale
                         * self.position_scale, 32)
         if index == 0x6078:
             return _int(1000.0 * x[6 + j] / self._rated_a[j], 16)

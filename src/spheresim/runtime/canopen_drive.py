@@ -9,8 +9,9 @@ naming the node, the object and the values):
 2. the drive's gear ratio 0x6091 must be the machine file's, and its rated torque over rated
    current (0x6076 / 0x6075) the machine's torque constant within 2 %: the machine description
    is what the controller was designed on, and a drive that disagrees with it would be driven
-   wrong; its position and velocity must be reported in increments and increments per
-   second, not reversed (polarity 0x607E, SI units 0x60A8 / 0x60A9, the older factors 0x6093 /
+   wrong; its position must be reported in increments and its velocity in increments per
+   second or a fine rotation per second or minute (e.g. 10^-3 rev/min), neither reversed
+   (polarity 0x607E, SI units 0x60A8 / 0x60A9, the older factors 0x6093 /
    0x6094, each if the drive has it: :func:`~.cia402.unit_problems`), and it must have the
    position actual internal value 0x6063 (the encoder's own count, checked each SYNC below);
 3. the drive's own torque limit 0x6072 is set to the machine's current limit (a second limit
@@ -39,12 +40,12 @@ feedback is not trusted until the bus is clean again (the supervisor e-stops aft
 ``--drive-timeout-ms``). A position that jumps more than a quarter of a ring turn between two
 frames is rejected (``position_jump``), so the unwrapped angle cannot be shifted by a forged
 wrap of the 32-bit counter. A velocity that disagrees with the positions for
-:data:`VELOCITY_MISMATCH_CYCLES` SYNCs (a drive reporting another unit than increments per
-second) makes the feedback untrusted for the rest of the run (``velocity_unit``), and so does
-a change of the position actual value that differs from the encoder's own count (0x6063, in
-TPDO2) for :data:`POSITION_MISMATCH_CYCLES` SYNCs (``position_unit``: a drive that scales or
-reverses its positions by a setting no unit object shows, usually its velocity alike, which
-the velocity check cannot see).
+:data:`VELOCITY_MISMATCH_CYCLES` SYNCs (a drive reporting another unit than its 0x60A9 says,
+or a revolution of the motor where the ring's was read) makes the feedback untrusted for the
+rest of the run (``velocity_unit``), and so does a change of the position actual value that
+differs from the encoder's own count (0x6063, in TPDO2) for :data:`POSITION_MISMATCH_CYCLES`
+SYNCs (``position_unit``: a drive that scales or reverses its positions by a setting no unit
+object shows, usually its velocity alike, which the velocity check cannot see).
 
 Status (:data:`~.drives.STATUS_FAULT` etc.) from the statusword: fault or fault reaction ->
 fault; operation enabled -> enabled; quick stop active -> braking; internal limit -> current
@@ -153,6 +154,7 @@ class _Node:
     def __init__(self, node, axis: int) -> None:
         self.node, self.axis = node, axis
         self.inc_per_rad = 1.0
+        self.rad_s_per_velocity_unit = 1.0  # (0x60A9: increments/s, or a rotation per s or min)
         self.rated_torque_nm = 1.0
         self.rated_current_a = 1.0
         self.max_permille = 1000
@@ -335,9 +337,13 @@ class CanopenDrive(Drive):
         # The positions and velocities are taken in increments: a drive set to other units
         # (or reversed) would be flown on wrong angles, and the velocity check (C7) cannot see
         # a position and velocity that are wrong alike.
-        problems = cia402.unit_problems(lambda *obj: self._sdo_optional(n, *obj))
+        problems = cia402.unit_problems(lambda *obj: self._sdo_optional(n, *obj),
+                                        n.inc_per_rad)
         if problems:
             self._refuse(n, "; ".join(problems))
+        scale = cia402.velocity_unit_rad_s(self._sdo_optional(n, 0x60A9), n.inc_per_rad)
+        assert scale is not None  # (unit_problems refused any other)
+        n.rad_s_per_velocity_unit = scale
         if self._sdo_optional(n, 0x6063) is None:
             self._refuse(n, "has no position actual internal value 0x6063; expected a CiA 402 "
                             "drive with it (the encoder's own count: the host compares the "
@@ -507,7 +513,7 @@ class CanopenDrive(Drive):
         if n.tpdo1 is None or n.tpdo1[1] != sync or n.previous_position[0] != sync - 1:
             return
         from_positions = (n.tpdo1[2] - n.previous_position[1]) / self.period_s / n.inc_per_rad
-        reported = velocity / n.inc_per_rad
+        reported = velocity * n.rad_s_per_velocity_unit
         if abs(reported - from_positions) > 0.1 + 0.2 * abs(from_positions):
             n.velocity_mismatches += 1
             if n.velocity_mismatches == VELOCITY_MISMATCH_CYCLES:
@@ -602,7 +608,7 @@ class CanopenDrive(Drive):
         """Each node's latest TPDOs in SI units: angles (rad, unwrapped), rates (rad/s),
         currents (A)."""
         angles = np.array([t1[2] / n.inc_per_rad for n, t1, _ in rows])
-        rates = np.array([t2[2] / n.inc_per_rad for n, _, t2 in rows])
+        rates = np.array([t2[2] * n.rad_s_per_velocity_unit for n, _, t2 in rows])
         currents = np.array([t1[4] / 1000.0 * n.rated_current_a for n, t1, _ in rows])
         t = max(t1[0] for _, t1, _ in rows) - self._t0
         return DriveFeedback(angles, rates, currents, t, True)

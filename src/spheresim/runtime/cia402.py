@@ -35,9 +35,14 @@ host reads each one the drive has and needs (:func:`unit_problems`):
 - polarity 0x607E: bits 7 (position) and 6 (velocity) clear. A set bit turns the reported
   position or velocity against the torque, and the controller's feedback would push the ring
   away from its reference;
-- SI unit position 0x60A8 = :data:`SI_POSITION_INCREMENTS` and SI unit velocity 0x60A9 =
-  :data:`SI_VELOCITY_INCREMENTS_PER_S` (prefix, unit and time unit in bytes 3, 2 and 1, as
-  CiA 402 codes them: :func:`describe_si_unit`);
+- SI unit position 0x60A8 = :data:`SI_POSITION_INCREMENTS` (prefix, unit and time unit in
+  bytes 3, 2 and 1, as CiA 402 codes them: :func:`describe_si_unit`);
+- SI unit velocity 0x60A9: increments, revolutions, radians or degrees per second or minute,
+  with a power-of-ten prefix (:func:`velocity_unit_rad_s`; a revolution is one of the shaft
+  after the gear 0x6091, the ring's, as drives that report in revolutions count them), fine
+  enough (one unit at most :data:`MAX_VELOCITY_UNIT_RAD_S`). Some drives report only in
+  rev/min; a wrong reading of which shaft turns is a factor of the gear ratio, which the
+  velocity check against the positions catches at the first motion;
 - the older factor group's position factor 0x6093 and velocity encoder factor 0x6094 at 1
   (numerator = divisor).
 
@@ -49,6 +54,7 @@ value 0x6064 must equal its change.
 
 from __future__ import annotations
 
+import math
 from fractions import Fraction
 
 from ..errors import InputError
@@ -59,8 +65,8 @@ __all__ = [
     "POLARITY_VELOCITY", "QUICK_STOP_HOLD", "RPDO1_BYTES", "SI_POSITION_INCREMENTS",
     "SI_VELOCITY_INCREMENTS_PER_S", "SUPPORTED_CST", "SW_INTERNAL_LIMIT",
     "SYNC_COB_ID", "TPDO1_BYTES", "TPDO2_BYTES", "axis_dictionary", "bus_bits_per_cycle",
-    "describe_si_unit", "gear_fraction", "max_rate_hz", "node_ids", "require_servo_axes",
-    "state_name", "unit_problems",
+    "MAX_VELOCITY_UNIT_RAD_S", "describe_si_unit", "gear_fraction", "max_rate_hz", "node_ids",
+    "require_servo_axes", "state_name", "unit_problems", "velocity_unit_rad_s",
 ]
 
 # Controlword commands (CiA 402, 0x6040).
@@ -82,6 +88,9 @@ DEVICE_TYPE_SERVO = 0x00020192  # 0x1000: CiA 402, servo drive
 SI_POSITION_INCREMENTS = 0x00B50000        # encoder increments
 SI_VELOCITY_INCREMENTS_PER_S = 0x00B50300  # encoder increments per second
 POLARITY_POSITION, POLARITY_VELOCITY = 0x80, 0x40  # 0x607E bits
+#: The coarsest velocity unit the host flies on (rad/s per unit): 0.01 rev/min passes, 0.1
+#: rev/min (0.0105 rad/s, the C7 check's own tolerance a tenth of it) does not.
+MAX_VELOCITY_UNIT_RAD_S = 2e-3
 _SI_UNITS = {0x00: "", 0x01: "m", 0x03: "s", 0x10: "rad", 0x41: "degree", 0x46: "h",
              0x47: "min", 0xB4: "revolution", 0xB5: "increments", 0xAC: "step"}
 SYNC_COB_ID = 0x80
@@ -154,12 +163,30 @@ def describe_si_unit(value: int) -> str:
     return (f"10^{prefix} " if prefix else "") + text
 
 
-def unit_problems(read) -> list[str]:
+def velocity_unit_rad_s(value: int | None, inc_per_rad: float) -> float | None:
+    """The ring's rate (rad/s) one unit of the velocity actual value stands for, from SI unit
+    velocity 0x60A9 (None: the drive has none, increments per second); None for a unit the
+    host does not read (not a rotation per second or minute)."""
+    if value is None:
+        return 1.0 / inc_per_rad
+    prefix = (value >> 24) & 0xFF
+    prefix = prefix - 256 if prefix > 127 else prefix
+    unit, per, low = (value >> 16) & 0xFF, (value >> 8) & 0xFF, value & 0xFF
+    angle = {0xB5: 1.0 / inc_per_rad, 0xB4: 2.0 * math.pi, 0x10: 1.0,
+             0x41: math.pi / 180.0}.get(unit)
+    per_s = {0x03: 1.0, 0x47: 60.0}.get(per)
+    if angle is None or per_s is None or low != 0 or not -9 <= prefix <= 9:
+        return None
+    return angle * 10.0 ** prefix / per_s
+
+
+def unit_problems(read, inc_per_rad: float = 1.0) -> list[str]:
     """What makes a drive report in units other than the host's (module docstring), each as
     ``"object 0x....: value; expected ..."``; empty when none.
 
     ``read(index, subindex=None)`` returns the drive's value of an object (a variable, or a
-    record's sub-index), or None for an object the drive does not have.
+    record's sub-index), or None for an object the drive does not have; ``inc_per_rad`` is
+    the drive's increments per ring radian (0x608F and 0x6091).
     """
     problems = []
     polarity = read(0x607E)
@@ -172,13 +199,19 @@ def unit_problems(read) -> list[str]:
             "the torque; "
             "expected bits 6 and 7 clear (a motor's direction is the drive's motor setting, "
             "which turns torque and position together)")
-    for index, want, what in ((0x60A8, SI_POSITION_INCREMENTS, "position"),
-                              (0x60A9, SI_VELOCITY_INCREMENTS_PER_S, "velocity")):
-        value = read(index)
-        if value is not None and value != want:
-            problems.append(f"SI unit {what} 0x{index:04X} = 0x{value:08X} "
-                            f"({describe_si_unit(value)}); expected 0x{want:08X} "
-                            f"({describe_si_unit(want)})")
+    value = read(0x60A8)
+    if value is not None and value != SI_POSITION_INCREMENTS:
+        problems.append(f"SI unit position 0x60A8 = 0x{value:08X} ({describe_si_unit(value)}); "
+                        f"expected 0x{SI_POSITION_INCREMENTS:08X} "
+                        f"({describe_si_unit(SI_POSITION_INCREMENTS)})")
+    value = read(0x60A9)
+    scale = velocity_unit_rad_s(value, inc_per_rad)
+    if value is not None and (scale is None or abs(scale) > MAX_VELOCITY_UNIT_RAD_S):
+        why = ("not a rotation per second or minute" if scale is None else
+               f"one unit is {abs(scale):.3g} rad/s, coarser than {MAX_VELOCITY_UNIT_RAD_S:g}")
+        problems.append(f"SI unit velocity 0x60A9 = 0x{value:08X} ({describe_si_unit(value)}): "
+                        f"{why}; expected increments/s (0x{SI_VELOCITY_INCREMENTS_PER_S:08X}) "
+                        "or a finer unit, e.g. 10^-3 revolution/min (0xFDB44700)")
     for index, what in ((0x6093, "position factor"), (0x6094, "velocity encoder factor")):
         numerator = read(index, 1)
         divisor = read(index, 2) if numerator is not None else None
