@@ -65,7 +65,7 @@ import math
 import struct
 import threading
 import time
-from typing import cast
+from typing import NoReturn, cast
 from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
@@ -314,7 +314,7 @@ class CanopenDrive(Drive):
     def _axis_name(n: _Node) -> str:
         return ("outer", "middle", "inner")[n.axis]
 
-    def _refuse(self, n: _Node, what: str) -> None:
+    def _refuse(self, n: _Node, what: str) -> NoReturn:
         raise DriveError(f"CANopen node {n.node.id} ({self._axis_name(n)} ring): {what}")
 
     def _set_up(self, n: _Node, deadline_ms: int) -> None:
@@ -334,16 +334,18 @@ class CanopenDrive(Drive):
         if increments == 0 or revs == 0:
             self._refuse(n, f"encoder resolution 0x608F = {increments}/{revs}")
         n.inc_per_rad = increments / revs * gear / (2 * math.pi)
-        # The positions and velocities are taken in increments: a drive set to other units
-        # (or reversed) would be flown on wrong angles, and the velocity check (C7) cannot see
-        # a position and velocity that are wrong alike.
+        # The positions are taken in increments and the velocities in the unit 0x60A9 names:
+        # a drive set otherwise (or reversed) would be flown on wrong angles, and the velocity
+        # check (C7) cannot see a position and velocity that are wrong alike.
         problems = cia402.unit_problems(lambda *obj: self._sdo_optional(n, *obj),
                                         n.inc_per_rad)
         if problems:
             self._refuse(n, "; ".join(problems))
-        scale = cia402.velocity_unit_rad_s(self._sdo_optional(n, 0x60A9), n.inc_per_rad)
-        assert scale is not None  # (unit_problems refused any other)
-        n.rad_s_per_velocity_unit = scale
+        unit = self._sdo_optional(n, 0x60A9)
+        scale = cia402.velocity_unit_rad_s(unit, n.inc_per_rad)
+        if scale is None:  # (unit_problems refuses it first)
+            self._refuse(n, f"SI unit velocity 0x60A9 = {unit!r} cannot be read")
+        n.rad_s_per_velocity_unit = float(scale)
         if self._sdo_optional(n, 0x6063) is None:
             self._refuse(n, "has no position actual internal value 0x6063; expected a CiA 402 "
                             "drive with it (the encoder's own count: the host compares the "
