@@ -182,12 +182,7 @@ def test_a_drive_reporting_velocity_as_rotations_flies_and_parks(servo, channel,
     # CiA 402's units of a rotation per second or minute, a revolution being the ring's (the
     # shaft after the gear 0x6091): read as the ring's rate, checked against the positions.
     assert cia402.velocity_unit_rad_s(unit, 1.0) == pytest.approx(rad_s, rel=1e-12)
-    dev, drv = lockstep(servo, channel, objects={(0x60A9, 0): unit})
-    try:
-        rep, h = run_loop(servo, dev, drv)
-    finally:
-        drv.close()
-        dev.close()
+    _, rep, h = fly_with_event(servo, channel, objects={(0x60A9, 0): unit})
     assert rep.final_state == "parked", rep.to_json()
     assert rep.details["drive"]["rejected"] == {}
     live = h["mode"] == "live"
