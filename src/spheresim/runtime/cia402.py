@@ -180,7 +180,7 @@ def velocity_unit_rad_s(value: int | None, inc_per_rad: float) -> float | None:
     return angle * 10.0 ** prefix / per_s
 
 
-def unit_problems(read, inc_per_rad: float = 1.0) -> list[str]:
+def unit_problems(read, inc_per_rad: float) -> list[str]:
     """What makes a drive report in units other than the host's (module docstring), each as
     ``"object 0x....: value; expected ..."``; empty when none.
 

@@ -48,7 +48,13 @@ from ..model.kernel import (
 )
 from ..model.machine import AXES, Machine
 
-__all__ = ["MomentumObserver", "observe", "observer_step"]
+__all__ = ["DEFAULT_BANDWIDTH_RAD_S", "DEFAULT_MAX_RESIDUAL_FRACTION", "MomentumObserver",
+           "observe", "observer_step"]
+
+#: The residual's bandwidth (rad/s: a 50 ms lag) and the e-stop threshold (a fraction of each
+#: ring's torque limit) unless set otherwise (``SupervisorConfig`` takes them from here).
+DEFAULT_BANDWIDTH_RAD_S = 20.0
+DEFAULT_MAX_RESIDUAL_FRACTION = 0.25
 
 # The observer's state row: the momentum estimate, the residual, the last sample's mass matrix
 # (upper triangle), rates and net model torque, its time, and whether it is set.
@@ -155,8 +161,9 @@ class MomentumObserver:
         A sample further than this after the last one starts the observer anew.
     """
 
-    def __init__(self, machine: Machine, *, bandwidth_rad_s: float = 20.0,
-                 max_residual_fraction: float = 0.25, max_gap_s: float = 0.05) -> None:
+    def __init__(self, machine: Machine, *, bandwidth_rad_s: float = DEFAULT_BANDWIDTH_RAD_S,
+                 max_residual_fraction: float = DEFAULT_MAX_RESIDUAL_FRACTION,
+                 max_gap_s: float = 0.05) -> None:
         self.params = FastPlant.from_machine(machine).params
         self.gain = float(bandwidth_rad_s)
         self.max_gap_s = float(max_gap_s)

@@ -72,6 +72,7 @@ from ..model.machine import AXES, Machine
 from . import rtcore
 from .drives import STATUS_ESTOP_INPUT, STATUS_FAULT
 from .limits import CommandLimiter, ReferenceGuard, SafetyLimits, axis_limits
+from .momentum_observer import DEFAULT_BANDWIDTH_RAD_S, DEFAULT_MAX_RESIDUAL_FRACTION
 from .paths import HomePath, KinematicLimits, PlanError, SoftStart
 from .states import MODES, STATES
 
@@ -186,8 +187,8 @@ class SupervisorConfig:
     standstill_rate_rad_s: float = math.radians(0.5)
     standstill_timeout_s: float = 10.0
     max_tracking_error_rad: float = math.radians(15.0)
-    model_bandwidth_rad_s: float = 20.0
-    max_model_residual_fraction: float = 0.25
+    model_bandwidth_rad_s: float = DEFAULT_BANDWIDTH_RAD_S
+    max_model_residual_fraction: float = DEFAULT_MAX_RESIDUAL_FRACTION
     rate_limit_rad_s: object = None
     accel_limit_rad_s2: object = None
     jerk_limit_rad_s3: object = None
